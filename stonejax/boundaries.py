@@ -1,0 +1,174 @@
+"""Boundary kinds of the staggered grid and the ghost values they imply.
+
+The momentum equation (2) and continuity (1) are solved on a MAC grid whose six faces each
+carry one kind:
+
+``periodic``   both faces of an axis, or neither.
+``no_slip``    wall; normal velocity 0, tangential velocity equal to the wall's
+               (``Params.wall_velocity``, which makes a lid). Tangential ghosts are the
+               quadratic extrapolation through the wall value, so the wall shear stress is
+               second-order accurate and a Poiseuille profile is exact.
+``free_slip``  wall; normal velocity 0, zero tangential stress (even reflection).
+``inflow``     prescribed normal velocity (``Params.inflow``), tangential velocity 0.
+``outflow``    zero pressure at the face, zero-gradient velocity.
+
+Storage convention (shared by every module): the face-normal component along axis ``d``
+has ``n_d + 1`` entries on a non-periodic axis (both boundary faces are stored) and
+``n_d`` on a periodic one. Entry ``m`` sits at ``x_d = m dx``, between cells ``m - 1`` and
+``m``. Tangential components and cell fields are stored at cell centres
+``(i + 1/2) dx``.
+"""
+from __future__ import annotations
+
+import jax.numpy as jnp
+import numpy as np
+
+PERIODIC = "periodic"
+NO_SLIP = "no_slip"
+FREE_SLIP = "free_slip"
+INFLOW = "inflow"
+OUTFLOW = "outflow"
+KINDS = (PERIODIC, NO_SLIP, FREE_SLIP, INFLOW, OUTFLOW)
+WALLS = (NO_SLIP, FREE_SLIP)
+FACE_NAMES = (("x-", "x+"), ("y-", "y+"), ("z-", "z+"))
+
+
+def face_index(name: str) -> tuple[int, int]:
+    """``'x-'`` -> (axis 0, side 0) and so on."""
+    for axis, pair in enumerate(FACE_NAMES):
+        if name in pair:
+            return axis, pair.index(name)
+    raise ValueError(f"face name {name!r} is not one of x-, x+, y-, y+, z-, z+")
+
+
+def _cat(parts, axis):
+    return jnp.concatenate(parts, axis=axis)
+
+
+def _at(a, axis, k, side):
+    """Entry ``k`` counted inward from the boundary of ``side`` (keeps the axis)."""
+    n = a.shape[axis]
+    i = k if side == 0 else n - 1 - k
+    idx = [slice(None)] * a.ndim
+    idx[axis] = slice(i, i + 1)
+    return a[tuple(idx)]
+
+
+def _wrap(a, axis, width):
+    n = a.shape[axis]
+    reps = -(-width // n) + 2
+    tiled = jnp.concatenate([a] * reps, axis=axis) if reps > 1 else a
+    idx = [slice(None)] * a.ndim
+    start = (reps // 2) * n - width
+    idx[axis] = slice(start, start + n + 2 * width)
+    return tiled[tuple(idx)]
+
+
+def pad_velocity_component(u, comp, kinds, wall_velocity, width):
+    """Pad one stored velocity component with ``width`` ghost layers on every axis.
+
+    Args:
+      u: stored face array of component ``comp``.
+      kinds: per axis, the (lower, upper) boundary kinds.
+      wall_velocity: array (3, 2, 3): axis, side, velocity component of each wall [m/s].
+      width: number of ghost layers (1 or 2).
+    """
+    for axis in range(3):
+        lo, hi = kinds[axis]
+        if lo == PERIODIC:
+            u = _wrap(u, axis, width)
+            continue
+        ghosts = []
+        for side, kind in ((0, lo), (1, hi)):
+            g = []
+            if comp == axis:  # boundary face is stored: reflect about it or hold it
+                b = _at(u, axis, 0, side)
+                for k in range(1, width + 1):
+                    g.append(2 * b - _at(u, axis, k, side) if kind in WALLS else b)
+            elif kind == NO_SLIP:
+                w = wall_velocity[axis, side, comp]
+                u0, u1 = _at(u, axis, 0, side), _at(u, axis, 1, side)
+                g.append((8 * w - 6 * u0 + u1) / 3)
+                for k in range(2, width + 1):
+                    g.append(2 * w - _at(u, axis, k - 1, side))
+            elif kind == FREE_SLIP:
+                g = [_at(u, axis, k - 1, side) for k in range(1, width + 1)]
+            elif kind == INFLOW:
+                g = [-_at(u, axis, k - 1, side) for k in range(1, width + 1)]
+            else:  # outflow
+                g = [_at(u, axis, 0, side)] * width
+            ghosts.append(g)
+        u = _cat(ghosts[0][::-1] + [u] + ghosts[1], axis)
+    return u
+
+
+def pad_cells(a, kinds, width=1, sign=None):
+    """Pad a cell-centred field: wrap on periodic axes, even reflection elsewhere.
+
+    ``sign`` optionally maps (axis, side) -> -1 for an odd reflection (Dirichlet zero at the
+    face), used for the pressure at outflow faces.
+    """
+    for axis in range(3):
+        lo, hi = kinds[axis]
+        if lo == PERIODIC:
+            a = _wrap(a, axis, width)
+            continue
+        parts = []
+        for side in (0, 1):
+            s = 1.0 if sign is None else sign(axis, side)
+            parts.append([s * _at(a, axis, k - 1, side) for k in range(1, width + 1)])
+        a = _cat(parts[0][::-1] + [a] + parts[1], axis)
+    return a
+
+
+def pressure_sign(kinds):
+    """Ghost sign for the pressure: odd (-1) at outflow faces, even (+1) elsewhere."""
+    return lambda axis, side: -1.0 if kinds[axis][side] == OUTFLOW else 1.0
+
+
+def apply_velocity_bc(u, kinds, inflow):
+    """Set the stored boundary faces of the normal components: 0 at walls, the inflow
+    profile at inflow faces, zero-gradient at outflow faces. Returns a new tuple."""
+    out = []
+    for comp in range(3):
+        a = u[comp]
+        lo, hi = kinds[comp]
+        if lo != PERIODIC:
+            n = a.shape[comp]
+            for side, kind in ((0, lo), (1, hi)):
+                idx = [slice(None)] * 3
+                idx[comp] = 0 if side == 0 else n - 1
+                if kind in WALLS:
+                    val = 0.0
+                elif kind == INFLOW:
+                    val = inflow[FACE_NAMES[comp][side]].astype(a.dtype)
+                else:
+                    inner = list(idx)
+                    inner[comp] = 1 if side == 0 else n - 2
+                    val = a[tuple(inner)]
+                a = a.at[tuple(idx)].set(val)
+        out.append(a)
+    return tuple(out)
+
+
+def free_face_mask(shape, kinds, comp):
+    """Boolean numpy mask of the faces of ``comp`` whose velocity the projection may change
+    (interior faces and outflow faces; not walls or inflow)."""
+    fs = face_shape(shape, kinds, comp)
+    m = np.ones(fs, bool)
+    lo, hi = kinds[comp]
+    if lo != PERIODIC:
+        idx = [slice(None)] * 3
+        for side, kind in ((0, lo), (1, hi)):
+            if kind != OUTFLOW:
+                idx[comp] = 0 if side == 0 else fs[comp] - 1
+                m[tuple(idx)] = False
+    return m
+
+
+def face_shape(shape, kinds, comp):
+    """Stored shape of the face-normal component ``comp``."""
+    s = list(shape)
+    if kinds[comp][0] != PERIODIC:
+        s[comp] += 1
+    return tuple(s)

@@ -1,0 +1,139 @@
+"""Config: the static half of a scene (shapes, boundary kinds, schemes, switches).
+
+Changing a Config recompiles; it is hashable and checked on construction, before any
+compute. The physics it switches: the momentum equation (2) with advection scheme
+``advection``, the Smagorinsky model (3) (``les``, optional van Driest damping), the SMAC
+projection of (1) with ``pressure_solver``, and the stability limits of the explicit
+scheme (``cfl_max``, ``viscous_max``).
+"""
+from __future__ import annotations
+
+import dataclasses
+
+from .boundaries import INFLOW, KINDS, OUTFLOW, PERIODIC, WALLS
+from .fluid.advection import AdvectionScheme, Central, Koren
+from .fluid.pressure import FFTSolve, MGPCG, PressureSolver
+
+_ADVECTION = {"central": Central, "koren": Koren}
+_AXES = "xyz"
+
+
+@dataclasses.dataclass(frozen=True)
+class Config:
+    """Static description of a scene.
+
+    Fields:
+      shape: cells along x, y, z.
+      boundaries: per axis, the (lower, upper) boundary kinds, from
+        ``periodic, no_slip, free_slip, inflow, outflow``.
+      advection: ``"central"``, ``"koren"`` or an ``AdvectionScheme``.
+      pressure_solver: a ``PressureSolver``, or ``"auto"``: the FFT solve where the density
+        is constant and the box periodic, multigrid-preconditioned CG elsewhere. The choice
+        is recorded in the field after construction.
+      les: Smagorinsky eddy viscosity (3) on or off.
+      van_driest: damp nu_t near no-slip walls.
+      solid_field: the State carries a solid fraction ``a`` in (4) (held fixed until the
+        stones are coupled), which makes the density variable.
+      cfl_max: largest advective CFL number dt sum_c max|u_c| / dx allowed.
+      viscous_max: largest viscous number dt max(nu + nu_t) / dx^2 allowed.
+    """
+
+    shape: tuple
+    boundaries: tuple = ((PERIODIC, PERIODIC),) * 3
+    advection: object = "central"
+    pressure_solver: object = "auto"
+    les: bool = False
+    van_driest: bool = False
+    solid_field: bool = False
+    cfl_max: float = 0.5
+    viscous_max: float = 0.075
+
+    def __post_init__(self):
+        shape = tuple(int(n) for n in self.shape) if _is_seq(self.shape) else None
+        if shape is None or len(shape) != 3:
+            raise ValueError(f"Config.shape = {self.shape!r}: must be three cell counts (nx, ny, nz)")
+        object.__setattr__(self, "shape", shape)
+        b = self.boundaries
+        if not _is_seq(b) or len(b) != 3 or any(not _is_seq(p) or len(p) != 2 for p in b):
+            raise ValueError(f"Config.boundaries = {b!r}: must be three (lower, upper) pairs of kinds")
+        b = tuple(tuple(str(k) for k in p) for p in b)
+        object.__setattr__(self, "boundaries", b)
+        for axis, (lo, hi) in enumerate(b):
+            for side, k in (("lower", lo), ("upper", hi)):
+                if k not in KINDS:
+                    raise ValueError(f"Config.boundaries[{_AXES[axis]}] {side} = {k!r}: valid kinds are {KINDS}")
+            if (lo == PERIODIC) != (hi == PERIODIC):
+                raise ValueError(
+                    f"Config.boundaries[{_AXES[axis]}] = ({lo!r}, {hi!r}): periodic must be on both "
+                    f"faces of an axis or on neither")
+        for axis, n in enumerate(shape):
+            minimum = 1 if b[axis][0] == PERIODIC else 2
+            if n < minimum:
+                raise ValueError(f"Config.shape[{_AXES[axis]}] = {n}: must be >= {minimum} "
+                                 f"({'periodic' if minimum == 1 else 'bounded'} axis)")
+        kinds = [k for p in b for k in p]
+        if INFLOW in kinds and OUTFLOW not in kinds:
+            raise ValueError("Config.boundaries: an inflow face needs an outflow face for the "
+                             "water to leave (the pressure equation has no solution otherwise)")
+        adv = self.advection
+        if isinstance(adv, str):
+            if adv not in _ADVECTION:
+                raise ValueError(f"Config.advection = {adv!r}: valid schemes are {tuple(_ADVECTION)}")
+            adv = _ADVECTION[adv]()
+        if not isinstance(adv, AdvectionScheme):
+            raise ValueError(f"Config.advection = {adv!r}: must be a scheme name or an AdvectionScheme")
+        object.__setattr__(self, "advection", adv)
+        ps = self.pressure_solver
+        if isinstance(ps, str):
+            if ps != "auto":
+                raise ValueError(f"Config.pressure_solver = {ps!r}: must be 'auto' or a PressureSolver")
+            periodic = all(p == (PERIODIC, PERIODIC) for p in b)
+            ps = FFTSolve() if periodic and self.constant_density else MGPCG()
+        if not isinstance(ps, PressureSolver):
+            raise ValueError(f"Config.pressure_solver = {ps!r}: must be 'auto' or a PressureSolver")
+        if isinstance(ps, FFTSolve) and not self.constant_density:
+            raise ValueError("Config.pressure_solver = FFTSolve() needs a constant density; this "
+                             "scene has a variable density (solid_field)")
+        ps.check_grid(shape, b)
+        object.__setattr__(self, "pressure_solver", ps)
+        for name, lo, hi in (("cfl_max", 0.0, 2.0), ("viscous_max", 0.0, 1.0)):
+            v = getattr(self, name)
+            if not (isinstance(v, (int, float)) and lo < v <= hi):
+                raise ValueError(f"Config.{name} = {v!r}: must be in ({lo}, {hi}]")
+
+    @property
+    def constant_density(self) -> bool:
+        """True when rho is one number over the whole domain (no solid, no free surface)."""
+        return not self.solid_field
+
+    @property
+    def uniform_viscosity(self) -> bool:
+        return self.constant_density and not self.les
+
+    @property
+    def width(self) -> int:
+        """Ghost layers the momentum stencils need."""
+        return max(1, self.advection.width)
+
+    def face_shape(self, comp: int) -> tuple:
+        s = list(self.shape)
+        if self.boundaries[comp][0] != PERIODIC:
+            s[comp] += 1
+        return tuple(s)
+
+    @property
+    def face_shapes(self) -> tuple:
+        return tuple(self.face_shape(c) for c in range(3))
+
+    @property
+    def inflow_faces(self) -> tuple:
+        from .boundaries import FACE_NAMES
+        return tuple(FACE_NAMES[a][s] for a in range(3) for s in range(2) if self.boundaries[a][s] == INFLOW)
+
+    @property
+    def wall_faces(self) -> tuple:
+        return tuple((a, s) for a in range(3) for s in range(2) if self.boundaries[a][s] in WALLS)
+
+
+def _is_seq(x):
+    return isinstance(x, (tuple, list))

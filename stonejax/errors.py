@@ -1,0 +1,61 @@
+"""Error bits carried as data inside jit, and their host-side messages.
+
+A step never raises inside a compiled program: it sets bits of ``State.errors`` and
+records the first step at which a bit was set (``State.error_step``) together with the
+time step that would have been stable there (``State.dt_stable``). The host checks the
+bits between chunks of a rollout (``stonejax.rollout``) and raises
+:class:`SimulationError` with the cause, the step and the remedy.
+
+No equation of the paper lives here; the bits guard the explicit scheme of (2) (CFL and
+viscous limits), the SMAC pressure solve and, in later modules, the DEM of (8)-(15).
+"""
+from __future__ import annotations
+
+CFL = 1 << 0
+VISCOUS = 1 << 1
+PRESSURE_NOT_CONVERGED = 1 << 2
+NAN = 1 << 3
+DEM_DT = 1 << 4
+NEIGHBOR_OVERFLOW = 1 << 5
+STONE_LEFT_DOMAIN = 1 << 6
+
+_MESSAGES = {
+    CFL: ("advective CFL number above the configured limit (Config.cfl_max)",
+          "reduce dt to at most {dt_stable:.4g} s or coarsen nothing and slow the flow"),
+    VISCOUS: ("viscous stability number nu dt / dx^2 above the configured limit "
+              "(Config.viscous_max)",
+              "reduce dt to at most {dt_stable:.4g} s"),
+    PRESSURE_NOT_CONVERGED: ("pressure solve did not reach its tolerance within max_iter",
+                             "raise max_iter, loosen rtol, or use the multigrid-preconditioned CG"),
+    NAN: ("NaN or Inf in the velocity field",
+          "the run diverged; reduce dt (stable estimate {dt_stable:.4g} s)"),
+    DEM_DT: ("DEM substep above the configured fraction of the critical contact time step",
+             "raise Config.n_sub or lower E"),
+    NEIGHBOR_OVERFLOW: ("neighbour list overflow", "reallocate with more capacity"),
+    STONE_LEFT_DOMAIN: ("a stone left the domain", "enlarge the domain or retire stones at the outlet"),
+}
+
+
+def describe(bits: int) -> list[str]:
+    """Names of the causes set in ``bits``."""
+    return [msg for bit, (msg, _) in _MESSAGES.items() if bits & bit]
+
+
+class SimulationError(RuntimeError):
+    """Raised on the host when a rollout chunk set an error bit.
+
+    Attributes:
+      bits: the error bitmask.
+      step: the first step at which an error bit was set.
+      dt_stable: the largest time step that the stability limits allowed at that step [s].
+      last_good_state: the state at the start of the chunk in which the error occurred.
+    """
+
+    def __init__(self, bits: int, step: int, dt_stable: float, last_good_state=None):
+        self.bits, self.step, self.dt_stable = int(bits), int(step), float(dt_stable)
+        self.last_good_state = last_good_state
+        lines = []
+        for bit, (msg, remedy) in _MESSAGES.items():
+            if bits & bit:
+                lines.append(f"{msg}; remedy: {remedy.format(dt_stable=dt_stable)}")
+        super().__init__(f"simulation stopped at step {self.step}: " + "; ".join(lines))

@@ -1,0 +1,70 @@
+"""Momentum predictor of the one-fluid equation (2):
+
+    du/dt = -u . grad u + F - (1/rho) grad P + (1/rho) div(mu_eff (grad u + grad u^T)),
+
+with F the gravity vector and mu_eff = mu + rho nu_t, nu_t from (3). The explicit part H
+(advection, viscosity, gravity) is advanced by the second-order Adams-Bashforth scheme,
+the old pressure gradient is added at the new time level (SMAC predictor):
+
+    u* = u^n + dt (3/2 H^n - 1/2 H^{n-1}) - (dt/rho) grad P^n.
+
+The first step uses H^{-1} = H^0 (forward Euler). Stability of the explicit scheme is
+measured every step by the advective CFL number dt sum_c max|u_c| / dx and the viscous
+number dt max(nu + nu_t) / dx^2.
+"""
+from __future__ import annotations
+
+import jax.numpy as jnp
+
+from ..boundaries import apply_velocity_bc, pad_cells, pad_velocity_component
+from ..ops import gradient
+from .advection import advection
+from .diffusion import viscous_stress_divergence, viscous_uniform
+from .les import smagorinsky, van_driest_damping
+from ..ops import faces_to_cells
+
+
+def explicit_acceleration(config, params, u, rho, mu, rho_f):
+    """H of the predictor for each component [m/s^2], and the largest kinematic viscosity
+    nu + nu_t in the domain [m^2/s]."""
+    kinds, w, dx = config.boundaries, config.width, params.dx
+    shapes = config.face_shapes
+    padded = tuple(pad_velocity_component(u[c], c, kinds, params.wall_velocity, w) for c in range(3))
+    adv = advection(config.advection, padded, w, shapes, dx)
+    if config.uniform_viscosity:
+        nu = mu / rho
+        visc = viscous_uniform(padded, w, shapes, dx, nu)
+        nu_max = nu
+    else:
+        mu_eff = jnp.broadcast_to(mu, config.shape)
+        if config.les:
+            damping = None
+            if config.van_driest:
+                damping = van_driest_damping(faces_to_cells(u, kinds), kinds, params.wall_velocity,
+                                             params.mu_l / params.rho_l, dx, params.a_plus)
+            nu_t = smagorinsky(padded, w, config.shape, dx, params.cs, damping)
+            mu_eff = mu_eff + rho * nu_t
+        visc = viscous_stress_divergence(padded, w, shapes, dx, pad_cells(mu_eff, kinds, 1), rho_f)
+        nu_max = jnp.max(mu_eff / rho)
+    h = tuple(a + v + params.gravity[c] for c, (a, v) in enumerate(zip(adv, visc)))
+    return h, nu_max
+
+
+def predict(config, params, state, h, rho_f):
+    """u* of the SMAC predictor with its boundary faces set."""
+    dt = params.dt
+    first = state.step == 0
+    gp = gradient(state.p, config.boundaries, params.dx)
+    u_star = tuple(
+        state.u[c] + dt * (1.5 * h[c] - 0.5 * jnp.where(first, h[c], state.h_prev[c])) - dt * gp[c] / rho_f[c]
+        for c in range(3))
+    return apply_velocity_bc(u_star, config.boundaries, params.inflow)
+
+
+def stability_numbers(params, u, nu_max):
+    """(CFL, viscous number, largest stable dt) for the limits of the scheme."""
+    dt, dx = params.dt, params.dx
+    speed = sum(jnp.max(jnp.abs(c)) for c in u)
+    cfl = dt * speed / dx
+    visc = dt * nu_max / dx**2
+    return cfl, visc, speed

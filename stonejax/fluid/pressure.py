@@ -1,0 +1,339 @@
+"""SMAC pressure projection with a variable-density pressure equation.
+
+The SMAC step of the paper's scheme for (1)-(2): after the predictor gives u*, the
+pressure correction phi solves
+
+    div( (1/rho) grad phi ) = div u* / dt,                                   (P)
+
+then u = u* - (dt/rho) grad phi is divergence free (1) and P <- P + phi. rho is the cell
+density of the one-fluid mixture (4), averaged to faces. Boundary conditions: Neumann at
+walls and inflow (their face velocity is fixed), phi = 0 on outflow faces, periodic
+otherwise. Without an outflow face the operator is singular (constants); the solve then
+works on zero-mean fields and returns the zero-mean solution.
+
+Solvers are small immutable modules with one interface,
+``solver.solve(op, b) -> (x, SolveStats)``, for ``A x = b`` with the symmetric positive
+(semi-)definite A = -div(beta grad):
+
+``MGPCG``       conjugate gradient preconditioned by one geometric multigrid V-cycle
+                (cell-centred, factor-two coarsening of every axis that allows it, face
+                coefficients averaged to the coarse faces, damped-Jacobi smoothing,
+                piecewise-constant transfer). The default; grid-independent iteration
+                counts for density ratios of 1000 and more.
+``JacobiPCG``   conjugate gradient preconditioned by the diagonal.
+``FFTSolve``    exact solve by discrete Fourier transform; constant density, periodic box.
+
+``project`` wraps the solve in ``jax.lax.custom_linear_solve``, so the reverse-mode
+gradient through (P) is one more solve with the same (symmetric) operator, and the
+iterations are never differentiated.
+"""
+from __future__ import annotations
+
+import abc
+from typing import NamedTuple
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from ..boundaries import OUTFLOW, PERIODIC
+from ..ops import divergence, gradient
+
+
+class SolveStats(NamedTuple):
+    iterations: jax.Array  # int32
+    residual: jax.Array  # final ||b - A x|| / ||b||
+    converged: jax.Array  # bool
+
+
+class PoissonOperator(eqx.Module):
+    """A x = -div(beta grad x) on one grid level, matrix free.
+
+    beta: per axis, the face coefficient array (stored face shape) or a scalar [m^3/kg].
+    """
+
+    beta: tuple
+    dx: jax.Array
+    kinds: tuple = eqx.field(static=True)
+    shape: tuple = eqx.field(static=True)
+
+    @property
+    def singular(self) -> bool:
+        return not any(OUTFLOW in k for k in self.kinds)
+
+    def __call__(self, x):
+        g = gradient(x, self.kinds, self.dx)
+        return -divergence(tuple(b * gi for b, gi in zip(self.beta, g)), self.kinds, self.dx)
+
+    def diagonal(self):
+        """Diagonal of A (the Jacobi weights)."""
+        dtype = jnp.result_type(self.dx)
+        diag = jnp.zeros(self.shape, dtype)
+        for d in range(3):
+            b = jnp.broadcast_to(self.beta[d], _face_shape(self.shape, self.kinds, d)).astype(dtype)
+            if self.kinds[d][0] == PERIODIC:
+                diag = diag + b + jnp.roll(b, -1, axis=d)
+            else:
+                n = self.shape[d]
+                lo = jax.lax.slice_in_dim(b, 0, n, axis=d)
+                hi = jax.lax.slice_in_dim(b, 1, n + 1, axis=d)
+                # interior faces weigh 1; boundary faces weigh 2 at outflow (phi = 0 on the
+                # face) and 0 at walls and inflow (Neumann)
+                wl = np.ones(n)
+                wh = np.ones(n)
+                wl[0] = 2.0 if self.kinds[d][0] == OUTFLOW else 0.0
+                wh[-1] = 2.0 if self.kinds[d][1] == OUTFLOW else 0.0
+                r = [-1 if a == d else 1 for a in range(3)]
+                diag = diag + lo * wl.reshape(r) + hi * wh.reshape(r)
+        return diag / self.dx**2
+
+
+def _face_shape(shape, kinds, d):
+    s = list(shape)
+    if kinds[d][0] != PERIODIC:
+        s[d] += 1
+    return tuple(s)
+
+
+def _zero_mean(x, singular):
+    return x - jnp.mean(x) if singular else x
+
+
+def _dot(a, b):
+    return jnp.sum(a * b)
+
+
+class PressureSolver(eqx.Module):
+    """Solver of A x = b for the pressure operator; returns (x, SolveStats)."""
+
+    @abc.abstractmethod
+    def solve(self, op: PoissonOperator, b): ...
+
+    def check_grid(self, shape, kinds) -> None:
+        """Raise ValueError if the solver cannot work on this grid."""
+
+
+def pcg(op, b, precond, rtol, atol, max_iter):
+    """Preconditioned conjugate gradient from x = 0; stops at ||r|| <= max(rtol ||b||, atol)."""
+    singular = op.singular
+    b = _zero_mean(b, singular)
+    bnorm = jnp.sqrt(_dot(b, b))
+    tol = jnp.maximum(rtol * bnorm, atol)
+    x = jnp.zeros_like(b)
+    r = b
+    z = _zero_mean(precond(r), singular)
+    p = z
+    rz = _dot(r, z)
+
+    def cond(c):
+        k, x, r, p, rz = c
+        return (k < max_iter) & (jnp.sqrt(_dot(r, r)) > tol)
+
+    def body(c):
+        k, x, r, p, rz = c
+        q = op(p)
+        pq = _dot(p, q)
+        alpha = rz / jnp.where(pq == 0, 1.0, pq)
+        x = x + alpha * p
+        r = r - alpha * q
+        z = _zero_mean(precond(r), singular)
+        rz_new = _dot(r, z)
+        p = z + (rz_new / jnp.where(rz == 0, 1.0, rz)) * p
+        return k + 1, x, r, p, rz_new
+
+    k, x, r, _, _ = jax.lax.while_loop(cond, body, (jnp.int32(0), x, r, p, rz))
+    rnorm = jnp.sqrt(_dot(r, r))
+    rel = rnorm / jnp.where(bnorm == 0, 1.0, bnorm)
+    return _zero_mean(x, singular), SolveStats(k, rel, rnorm <= tol)
+
+
+class JacobiPCG(PressureSolver):
+    """Conjugate gradient with diagonal (Jacobi) preconditioning."""
+
+    rtol: float = 1e-6
+    atol: float = 0.0
+    max_iter: int = 2000
+
+    def solve(self, op, b):
+        inv = 1.0 / op.diagonal()
+        return pcg(op, b, lambda r: inv * r, self.rtol, self.atol, self.max_iter)
+
+
+def coarsen_shape(shape):
+    """Halve every axis that is even and at least 4 cells; None when nothing can be halved."""
+    new = tuple(n // 2 if (n % 2 == 0 and n >= 4) else n for n in shape)
+    return None if new == tuple(shape) else new
+
+
+def level_shapes(shape, levels=None, coarsest=4):
+    """Grid shapes of the multigrid hierarchy, fine to coarse."""
+    shapes = [tuple(shape)]
+    while levels is None or len(shapes) < levels:
+        if levels is None and max(shapes[-1]) <= coarsest:
+            break
+        nxt = coarsen_shape(shapes[-1])
+        if nxt is None:
+            break
+        shapes.append(nxt)
+    return shapes
+
+
+def _restrict_faces(beta, fine, coarse, kinds, d):
+    """Coarse face coefficients of axis d: the fine faces on the coarse face, averaged."""
+    b = jnp.broadcast_to(beta, _face_shape(fine, kinds, d))
+    for a in range(3):
+        if coarse[a] == fine[a]:
+            continue
+        if a == d:  # coarse face M coincides with fine face 2M
+            b = jax.lax.slice_in_dim(b, 0, b.shape[a], stride=2, axis=a)
+        else:
+            s = list(b.shape)
+            s[a:a + 1] = [coarse[a], 2]
+            b = b.reshape(s).mean(axis=a + 1)
+    return b
+
+
+def _restrict_cells(r, fine, coarse):
+    s = []
+    axes = []
+    for a in range(3):
+        if coarse[a] == fine[a]:
+            s.append(fine[a])
+        else:
+            s += [coarse[a], 2]
+            axes.append(len(s) - 1)
+    return r.reshape(s).mean(axis=tuple(axes))
+
+
+def _prolong_cells(e, fine, coarse):
+    for a in range(3):
+        if coarse[a] != fine[a]:
+            e = jnp.repeat(e, 2, axis=a)
+    return e
+
+
+class MGPCG(PressureSolver):
+    """Conjugate gradient preconditioned by one multigrid V-cycle.
+
+    Fields:
+      rtol, atol: stop at ||r|| <= max(rtol ||b||, atol).
+      max_iter: most CG iterations.
+      levels: number of grid levels; None chooses as many as the grid allows down to
+        about 4 cells per axis.
+      n_smooth: damped-Jacobi sweeps before and after the coarse correction.
+      n_coarse: sweeps on the coarsest level.
+      omega: Jacobi damping.
+    """
+
+    rtol: float = 1e-6
+    atol: float = 0.0
+    max_iter: int = 200
+    levels: int | None = None
+    n_smooth: int = 2
+    n_coarse: int = 16
+    omega: float = 0.8
+
+    def __check_init__(self):
+        if self.levels is not None and self.levels < 1:
+            raise ValueError(f"MGPCG.levels = {self.levels}: must be >= 1 (or None for automatic)")
+        if not 0 < self.omega <= 1:
+            raise ValueError(f"MGPCG.omega = {self.omega}: must be in (0, 1]")
+
+    def check_grid(self, shape, kinds):
+        if self.levels is None:
+            return
+        got = len(level_shapes(shape, self.levels))
+        if got < self.levels:
+            raise ValueError(
+                f"MGPCG.levels = {self.levels} is too deep for the grid {tuple(shape)}: it can "
+                f"be coarsened to at most {got} levels (an axis halves only while it is even "
+                f"and at least 4 cells); valid range 1..{got}, or None")
+
+    def hierarchy(self, op):
+        ops = [op]
+        for coarse in level_shapes(op.shape, self.levels)[1:]:
+            f = ops[-1]
+            beta = tuple(_restrict_faces(f.beta[d], f.shape, coarse, f.kinds, d) for d in range(3))
+            # anisotropic semi-coarsening keeps dx per level isotropic only when all axes
+            # halve; an axis that does not halve keeps its spacing through beta scaling
+            scale = tuple((2.0 if coarse[d] != f.shape[d] else 1.0) for d in range(3))
+            beta = tuple(b * (2.0 / s) ** 2 for b, s in zip(beta, scale))
+            ops.append(PoissonOperator(beta, f.dx * 2.0, f.kinds, coarse))
+        return ops
+
+    def solve(self, op, b):
+        ops = self.hierarchy(op)
+        diags = [o.diagonal() for o in ops]
+        omega, ns, nc = self.omega, self.n_smooth, self.n_coarse
+
+        def smooth(o, dinv, x, rhs, sweeps):
+            for _ in range(sweeps):
+                x = x + omega * dinv * (rhs - o(x))
+            return x
+
+        def vcycle(level, rhs):
+            o, dinv = ops[level], 1.0 / diags[level]
+            if level == len(ops) - 1:
+                return smooth(o, dinv, omega * dinv * rhs, rhs, nc - 1)
+            x = smooth(o, dinv, omega * dinv * rhs, rhs, ns - 1)
+            r = rhs - o(x)
+            coarse = ops[level + 1].shape
+            ec = vcycle(level + 1, _restrict_cells(r, o.shape, coarse))
+            x = x + _prolong_cells(ec, o.shape, coarse)
+            return smooth(o, dinv, x, rhs, ns)
+
+        return pcg(op, b, lambda r: vcycle(0, r), self.rtol, self.atol, self.max_iter)
+
+
+class FFTSolve(PressureSolver):
+    """Exact solve by FFT: constant density on a periodic box (the 7-point operator is
+    diagonal in Fourier space)."""
+
+    def check_grid(self, shape, kinds):
+        if any(k != (PERIODIC, PERIODIC) for k in kinds):
+            raise ValueError(f"FFTSolve needs a periodic box; boundary kinds are {kinds}")
+
+    def solve(self, op, b):
+        beta = op.beta[0]
+        if jnp.ndim(beta) != 0:
+            raise ValueError("FFTSolve needs a constant density (scalar face coefficient)")
+        lam = 0.0
+        for d, n in enumerate(op.shape):
+            k = np.fft.fftfreq(n) if d < 2 else np.fft.rfftfreq(n)
+            shape = [1, 1, 1]
+            shape[d] = k.size
+            lam = lam + (2.0 - 2.0 * np.cos(2 * np.pi * k)).reshape(shape)
+        lam = jnp.asarray(lam) * beta / op.dx**2
+        bh = jnp.fft.rfftn(b)
+        xh = jnp.where(lam == 0, 0.0, bh / jnp.where(lam == 0, 1.0, lam))
+        x = jnp.fft.irfftn(xh, s=op.shape).astype(b.dtype)
+        r = b - jnp.mean(b) - op(x)
+        bn = jnp.sqrt(_dot(b, b))
+        rel = jnp.sqrt(_dot(r, r)) / jnp.where(bn == 0, 1.0, bn)
+        return x, SolveStats(jnp.int32(1), rel, jnp.bool_(True))
+
+
+def linear_solve(solver: PressureSolver, op: PoissonOperator, b):
+    """x = A^-1 b (A^+ b when singular) with an implicit, solve-based gradient."""
+
+    def solve(matvec, rhs):
+        return solver.solve(op, rhs)
+
+    return jax.lax.custom_linear_solve(op, b, solve, symmetric=True, has_aux=True)
+
+
+def project(solver, u_star, beta, kinds, dx, dt):
+    """SMAC correction: solve (P) for phi and return (u, phi, stats).
+
+    Args:
+      u_star: predicted face velocities (boundary faces already set) [m/s].
+      beta: per axis, 1/rho on the faces (array or scalar) [m^3/kg].
+    """
+    shape = tuple(u_star[d].shape[d] - (0 if kinds[d][0] == PERIODIC else 1) for d in range(3))
+    op = PoissonOperator(tuple(beta), jnp.asarray(dx), tuple(kinds), shape)
+    b = -divergence(u_star, kinds, dx) / dt
+    phi, stats = linear_solve(solver, op, b)
+    g = gradient(phi, kinds, dx)
+    u = tuple(us - dt * bt * gi for us, bt, gi in zip(u_star, beta, g))
+    return u, phi, stats

@@ -1,0 +1,131 @@
+"""Params: every number of a scene that a user may differentiate, vmap or sweep.
+
+Only JAX arrays, so changing a value never recompiles. Units are SI. The fluid numbers
+enter the one-fluid equations (2)-(4) of the paper: densities and dynamic viscosities of
+liquid, gas and stone (4), the Smagorinsky constant Cs of (3) (0.173 in the paper), the
+gravity vector of the body force F in (2) (a channel slope is a tilted gravity, see
+``gravity_for_slope``), the cell size and the time step.
+"""
+from __future__ import annotations
+
+import math
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from .boundaries import FACE_NAMES, face_index
+
+_POSITIVE = ("dx", "dt", "rho_l", "rho_g", "rho_s", "mu_l", "mu_g", "mu_s", "a_plus")
+
+
+def _concrete(x):
+    return not isinstance(x, jax.core.Tracer)
+
+
+class Params(eqx.Module):
+    """Dynamic scene parameters (arrays only).
+
+    Fields [units]:
+      dx: cell size [m];  dt: fluid time step [s].
+      rho_l, rho_g, rho_s: densities of liquid (water), gas (air), stone [kg/m^3].
+      mu_l, mu_g, mu_s: dynamic viscosities [Pa s].
+      cs: Smagorinsky constant of (3) [-];  a_plus: van Driest constant A+ [-].
+      gravity: body force per unit mass, shape (3,) [m/s^2].
+      wall_velocity: velocity of each wall, shape (3 axes, 2 sides, 3 components) [m/s];
+        only the tangential components act (a moving lid).
+      inflow: face name -> normal velocity on that face, one value per boundary cell
+        (positive into the domain at a lower face) [m/s].
+    """
+
+    dx: jax.Array
+    dt: jax.Array
+    rho_l: jax.Array
+    rho_g: jax.Array
+    rho_s: jax.Array
+    mu_l: jax.Array
+    mu_g: jax.Array
+    mu_s: jax.Array
+    cs: jax.Array
+    a_plus: jax.Array
+    gravity: jax.Array
+    wall_velocity: jax.Array
+    inflow: dict
+
+    def __check_init__(self):
+        for name in _POSITIVE:
+            v = getattr(self, name)
+            if _concrete(v) and not np.all(np.asarray(v) > 0):
+                raise ValueError(f"Params.{name} = {np.asarray(v).tolist()}: must be > 0")
+        if _concrete(self.cs) and not np.all(np.asarray(self.cs) >= 0):
+            raise ValueError(f"Params.cs = {np.asarray(self.cs).tolist()}: must be >= 0")
+        for name in ("gravity", "wall_velocity"):
+            v = getattr(self, name)
+            if _concrete(v) and not np.all(np.isfinite(np.asarray(v))):
+                raise ValueError(f"Params.{name} = {np.asarray(v).tolist()}: must be finite")
+
+
+def make_params(config, *, dx, dt, rho=1000.0, mu=8.9e-4, rho_g=1.2, mu_g=1.8e-5, rho_s=2650.0,
+                mu_s=None, cs=0.173, a_plus=26.0, gravity=(0.0, 0.0, -9.81), wall_velocity=None,
+                inflow=None, dtype=None) -> Params:
+    """Build and check Params for ``config``.
+
+    ``wall_velocity`` maps a face name (``'y+'``) to its velocity vector; ``inflow`` maps an
+    inflow face name to a scalar or a per-cell array of the normal velocity into the domain
+    (see ``inflow_from_discharge``). Values are in SI units.
+    """
+    dtype = dtype or jnp.result_type(float)
+    f = lambda v: jnp.asarray(v, dtype)
+    wv = np.zeros((3, 2, 3))
+    for name, vec in (wall_velocity or {}).items():
+        a, s = face_index(name)
+        if (a, s) not in config.wall_faces:
+            raise ValueError(f"wall_velocity[{name!r}]: face {name} is not a wall in this Config")
+        wv[a, s] = np.asarray(vec, float)
+    flows = {}
+    given = dict(inflow or {})
+    for name in config.inflow_faces:
+        if name not in given:
+            raise ValueError(f"inflow[{name!r}]: Config has an inflow on face {name} but no velocity was given")
+        a, s = face_index(name)
+        fshape = tuple(n for i, n in enumerate(config.shape) if i != a)
+        v = np.broadcast_to(np.asarray(given.pop(name), float), fshape)
+        flows[name] = f(v if s == 0 else -v)  # stored as the normal component (sign by side)
+    if given:
+        raise ValueError(f"inflow: faces {sorted(given)} are not inflow faces in this Config")
+    g = np.asarray(gravity, float)
+    if g.shape != (3,):
+        raise ValueError(f"gravity = {gravity!r}: must be a 3-vector [m/s^2]")
+    return Params(dx=f(dx), dt=f(dt), rho_l=f(rho), rho_g=f(rho_g), rho_s=f(rho_s), mu_l=f(mu),
+                  mu_g=f(mu_g), mu_s=f(mu if mu_s is None else mu_s), cs=f(cs), a_plus=f(a_plus),
+                  gravity=f(g), wall_velocity=f(wv), inflow=flows)
+
+
+def gravity_for_slope(slope: float, g: float = 9.81):
+    """Gravity vector for a channel whose bed falls ``slope`` (rise over run, 1/20 in the
+    paper) along +x, in coordinates aligned with the bed: (g sin t, 0, -g cos t)."""
+    if not 0 <= slope <= 1:
+        raise ValueError(f"slope = {slope}: must be in [0, 1] (rise over run)")
+    t = math.atan(slope)
+    return (g * math.sin(t), 0.0, -g * math.cos(t))
+
+
+def inflow_from_discharge(config, dx, face: str, discharge: float, depth: float | None = None):
+    """Normal inflow velocity on ``face`` that carries ``discharge`` [m^3/s] uniformly over
+    the wetted part of the face: the cells whose centre lies below ``depth`` [m] along z
+    (the whole face when ``depth`` is None; for a z face the whole face)."""
+    if discharge < 0:
+        raise ValueError(f"discharge = {discharge}: must be >= 0 [m^3/s]")
+    a, _ = face_index(face)
+    dims = [i for i in range(3) if i != a]
+    fshape = tuple(config.shape[i] for i in dims)
+    wet = np.ones(fshape, bool)
+    if depth is not None and a != 2:
+        height = config.shape[2] * dx
+        if not 0 < depth <= height:
+            raise ValueError(f"depth = {depth}: must be in (0, {height}] m (the domain height)")
+        zc = (np.arange(config.shape[2]) + 0.5) * dx
+        wet &= (zc < depth)[None, :]
+    area = wet.sum() * dx * dx
+    return np.where(wet, discharge / area, 0.0)

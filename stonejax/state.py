@@ -1,0 +1,73 @@
+"""State: the PyTree that evolves, and its construction.
+
+Fields of the fluid: face velocities u of (1)-(2), pressure P, the explicit acceleration
+of the previous step (for the second-order Adams-Bashforth predictor), and the solid
+fraction a of (4) where the scene has one. Bookkeeping: time, step count, the error
+bitmask with the first failing step and the stable time step there, the last CFL number
+and the last pressure-solve statistics.
+"""
+from __future__ import annotations
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from .boundaries import apply_velocity_bc
+from .grid import face_coordinates
+
+
+class State(eqx.Module):
+    u: tuple
+    p: jax.Array
+    h_prev: tuple
+    a: jax.Array | None
+    t: jax.Array
+    step: jax.Array
+    errors: jax.Array
+    error_step: jax.Array
+    dt_stable: jax.Array
+    cfl: jax.Array
+    solve_iterations: jax.Array
+    solve_residual: jax.Array
+
+
+def init_state(config, params, velocity=None, pressure=None, solid=None) -> State:
+    """Initial State.
+
+    Args:
+      velocity: None (rest), a tuple of three stored face arrays, or a function
+        ``f(x, y, z) -> (u, v, w)`` evaluated at each component's own faces [m/s].
+      pressure: None or a cell array [Pa].
+      solid: solid fraction a on cells, values in [0, 1] (needs ``config.solid_field``).
+    """
+    dtype = params.dx.dtype
+    shapes = config.face_shapes
+    if velocity is None:
+        u = tuple(jnp.zeros(s, dtype) for s in shapes)
+    elif callable(velocity):
+        u = tuple(jnp.asarray(velocity(*face_coordinates(config, params.dx, c))[c], dtype)
+                  * jnp.ones(shapes[c], dtype) for c in range(3))
+    else:
+        u = tuple(jnp.asarray(v, dtype) for v in velocity)
+        for c in range(3):
+            if u[c].shape != shapes[c]:
+                raise ValueError(f"velocity[{c}].shape = {u[c].shape}: must be {shapes[c]} for this Config")
+    u = apply_velocity_bc(u, config.boundaries, params.inflow)
+    p = jnp.zeros(config.shape, dtype) if pressure is None else jnp.asarray(pressure, dtype)
+    if p.shape != config.shape:
+        raise ValueError(f"pressure.shape = {p.shape}: must be {config.shape}")
+    a = None
+    if config.solid_field:
+        a = jnp.zeros(config.shape, dtype) if solid is None else jnp.asarray(solid, dtype)
+        an = np.asarray(a)
+        if a.shape != config.shape or an.min() < 0 or an.max() > 1:
+            raise ValueError(f"solid: must be a cell array of shape {config.shape} with values in [0, 1]; "
+                             f"got shape {a.shape}, range [{an.min():.3g}, {an.max():.3g}]")
+    elif solid is not None:
+        raise ValueError("solid: given, but Config.solid_field is False")
+    z = lambda dt: jnp.zeros((), dt)
+    return State(u=u, p=p, h_prev=tuple(jnp.zeros_like(c) for c in u), a=a, t=z(dtype),
+                 step=z(jnp.int32), errors=z(jnp.int32), error_step=jnp.int32(-1),
+                 dt_stable=jnp.asarray(jnp.inf, dtype), cfl=z(dtype),
+                 solve_iterations=z(jnp.int32), solve_residual=z(dtype))
