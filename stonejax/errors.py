@@ -21,7 +21,7 @@ STONE_LEFT_DOMAIN = 1 << 6
 
 _MESSAGES = {
     CFL: ("advective CFL number above the configured limit (Config.cfl_max)",
-          "reduce dt to at most {dt_stable:.4g} s or coarsen nothing and slow the flow"),
+          "reduce dt to at most {dt_stable:.4g} s"),
     VISCOUS: ("viscous stability number nu dt / dx^2 above the configured limit "
               "(Config.viscous_max)",
               "reduce dt to at most {dt_stable:.4g} s"),

@@ -43,7 +43,7 @@ def make_step(config):
             beta = tuple(1.0 / r for r in rho_f)
             u, phi, stats = project(config.pressure_solver, u_star, beta, kinds, params.dx, params.dt)
         with jax.named_scope("diagnostics"):
-            cfl, visc, speed = momentum.stability_numbers(params, u_star, nu_max)
+            cfl, visc, speed = momentum.stability_numbers(params, state.u, nu_max)
             dt_stable = jnp.minimum(config.cfl_max * params.dx / jnp.maximum(speed, 1e-30),
                                     config.viscous_max * params.dx**2 / jnp.maximum(nu_max, 1e-30))
             finite = jnp.all(jnp.stack([jnp.all(jnp.isfinite(c)) for c in u]))

@@ -37,7 +37,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ..boundaries import OUTFLOW, PERIODIC
+from ..boundaries import OUTFLOW, PERIODIC, pad_cells, pressure_sign
 from ..ops import divergence, gradient
 
 
@@ -48,45 +48,85 @@ class SolveStats(NamedTuple):
 
 
 class PoissonOperator(eqx.Module):
-    """A x = -div(beta grad x) on one grid level, matrix free.
+    """A x = -div(beta grad x) on one grid level, matrix free, as a 7-point stencil.
 
-    beta: per axis, the face coefficient array (stored face shape) or a scalar [m^3/kg].
+    Fields:
+      beta: per axis, the face coefficient array (stored face shape) or a scalar [m^3/kg].
+      lo, hi: per axis, the coefficient of the lower and upper face of every cell (cell
+        shape or scalar), precomputed once so an application reads each array once.
     """
 
     beta: tuple
+    lo: tuple
+    hi: tuple
     dx: jax.Array
     kinds: tuple = eqx.field(static=True)
     shape: tuple = eqx.field(static=True)
+
+    @classmethod
+    def from_faces(cls, beta, dx, kinds, shape):
+        lo, hi = [], []
+        for d in range(3):
+            b = beta[d]
+            if jnp.ndim(b) == 0:
+                lo.append(b)
+                hi.append(b)
+            elif kinds[d][0] == PERIODIC:
+                lo.append(b)
+                hi.append(jnp.roll(b, -1, axis=d))
+            else:
+                n = shape[d]
+                lo.append(jax.lax.slice_in_dim(b, 0, n, axis=d))
+                hi.append(jax.lax.slice_in_dim(b, 1, n + 1, axis=d))
+        return cls(tuple(beta), tuple(lo), tuple(hi), jnp.asarray(dx), tuple(kinds), tuple(shape))
 
     @property
     def singular(self) -> bool:
         return not any(OUTFLOW in k for k in self.kinds)
 
+    @property
+    def active_axes(self):
+        """Axes that couple cells (a periodic axis one cell thick couples nothing)."""
+        return tuple(d for d in range(3) if not (self.kinds[d][0] == PERIODIC and self.shape[d] == 1))
+
     def __call__(self, x):
-        g = gradient(x, self.kinds, self.dx)
-        return -divergence(tuple(b * gi for b, gi in zip(self.beta, g)), self.kinds, self.dx)
+        xp = pad_cells(x, self.kinds, 1, pressure_sign(self.kinds))
+        c = jax.lax.slice(xp, (1, 1, 1), tuple(n + 1 for n in self.shape))
+        out = 0.0
+        for d in self.active_axes:
+            up = jax.lax.slice(xp, offset_start(d, 2), offset_stop(self.shape, d, 2))
+            dn = jax.lax.slice(xp, offset_start(d, 0), offset_stop(self.shape, d, 0))
+            out = out + self.hi[d] * (c - up) + self.lo[d] * (c - dn)
+        return out / self.dx**2
 
     def diagonal(self):
         """Diagonal of A (the Jacobi weights)."""
         dtype = jnp.result_type(self.dx)
         diag = jnp.zeros(self.shape, dtype)
-        for d in range(3):
-            b = jnp.broadcast_to(self.beta[d], _face_shape(self.shape, self.kinds, d)).astype(dtype)
-            if self.kinds[d][0] == PERIODIC:
-                diag = diag + b + jnp.roll(b, -1, axis=d)
-            else:
+        for d in self.active_axes:
+            lo = jnp.broadcast_to(self.lo[d], self.shape).astype(dtype)
+            hi = jnp.broadcast_to(self.hi[d], self.shape).astype(dtype)
+            if self.kinds[d][0] != PERIODIC:
+                # boundary faces weigh 2 at outflow (phi = 0 on the face) and 0 at walls and
+                # inflow (Neumann), 1 inside
                 n = self.shape[d]
-                lo = jax.lax.slice_in_dim(b, 0, n, axis=d)
-                hi = jax.lax.slice_in_dim(b, 1, n + 1, axis=d)
-                # interior faces weigh 1; boundary faces weigh 2 at outflow (phi = 0 on the
-                # face) and 0 at walls and inflow (Neumann)
-                wl = np.ones(n)
-                wh = np.ones(n)
+                wl, wh = np.ones(n), np.ones(n)
                 wl[0] = 2.0 if self.kinds[d][0] == OUTFLOW else 0.0
                 wh[-1] = 2.0 if self.kinds[d][1] == OUTFLOW else 0.0
                 r = [-1 if a == d else 1 for a in range(3)]
-                diag = diag + lo * wl.reshape(r) + hi * wh.reshape(r)
+                lo, hi = lo * wl.reshape(r), hi * wh.reshape(r)
+            diag = diag + lo + hi
         return diag / self.dx**2
+
+
+def offset_start(d, k):
+    s = [1, 1, 1]
+    s[d] = k
+    return tuple(s)
+
+
+def offset_stop(shape, d, k):
+    return tuple(n + (k if a == d else 1) for a, n in enumerate(shape))
 
 
 def _face_shape(shape, kinds, d):
@@ -259,7 +299,7 @@ class MGPCG(PressureSolver):
             # halve; an axis that does not halve keeps its spacing through beta scaling
             scale = tuple((2.0 if coarse[d] != f.shape[d] else 1.0) for d in range(3))
             beta = tuple(b * (2.0 / s) ** 2 for b, s in zip(beta, scale))
-            ops.append(PoissonOperator(beta, f.dx * 2.0, f.kinds, coarse))
+            ops.append(PoissonOperator.from_faces(beta, f.dx * 2.0, f.kinds, coarse))
         return ops
 
     def solve(self, op, b):
@@ -268,9 +308,10 @@ class MGPCG(PressureSolver):
         omega, ns, nc = self.omega, self.n_smooth, self.n_coarse
 
         def smooth(o, dinv, x, rhs, sweeps):
-            for _ in range(sweeps):
-                x = x + omega * dinv * (rhs - o(x))
-            return x
+            # a loop, not unrolled: XLA would fuse unrolled sweeps and recompute them
+            if sweeps <= 0:
+                return x
+            return jax.lax.fori_loop(0, sweeps, lambda i, x: x + omega * dinv * (rhs - o(x)), x)
 
         def vcycle(level, rhs):
             o, dinv = ops[level], 1.0 / diags[level]
@@ -304,7 +345,7 @@ class FFTSolve(PressureSolver):
             shape = [1, 1, 1]
             shape[d] = k.size
             lam = lam + (2.0 - 2.0 * np.cos(2 * np.pi * k)).reshape(shape)
-        lam = jnp.asarray(lam) * beta / op.dx**2
+        lam = jnp.asarray(lam, b.dtype) * beta / op.dx**2
         bh = jnp.fft.rfftn(b)
         xh = jnp.where(lam == 0, 0.0, bh / jnp.where(lam == 0, 1.0, lam))
         x = jnp.fft.irfftn(xh, s=op.shape).astype(b.dtype)
@@ -331,7 +372,7 @@ def project(solver, u_star, beta, kinds, dx, dt):
       beta: per axis, 1/rho on the faces (array or scalar) [m^3/kg].
     """
     shape = tuple(u_star[d].shape[d] - (0 if kinds[d][0] == PERIODIC else 1) for d in range(3))
-    op = PoissonOperator(tuple(beta), jnp.asarray(dx), tuple(kinds), shape)
+    op = PoissonOperator.from_faces(tuple(beta), dx, tuple(kinds), shape)
     b = -divergence(u_star, kinds, dx) / dt
     phi, stats = linear_solve(solver, op, b)
     g = gradient(phi, kinds, dx)
