@@ -270,9 +270,9 @@ class MGPCG(PressureSolver):
     atol: float = 0.0
     max_iter: int = 200
     levels: int | None = None
-    n_smooth: int = 2
+    n_smooth: int = 3
     n_coarse: int = 16
-    omega: float = 0.8
+    omega: float = 6.0 / 7.0
 
     def __check_init__(self):
         if self.levels is not None and self.levels < 1:

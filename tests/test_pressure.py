@@ -1,0 +1,123 @@
+"""SMAC projection (P) with variable density: divergence, solver agreement, multigrid
+convergence independent of the grid, and implicit gradients."""
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import stonejax as sj
+from stonejax.boundaries import apply_velocity_bc
+from stonejax.fluid.pressure import project
+from stonejax.ops import cell_to_faces, divergence
+
+P, W = ("periodic", "periodic"), ("no_slip", "no_slip")
+KINDS = {
+    "periodic": (P, P, P),
+    "walls": (W, W, W),
+    "channel": (("inflow", "outflow"), ("free_slip", "free_slip"), ("no_slip", "no_slip")),
+}
+
+
+def _density(cfg, dx, jump=1000.0, stone=2.65):
+    x, y, z = sj.grid.cell_coordinates(cfg, dx)
+    L = cfg.shape[0] * dx
+    rho = jnp.where(x + 0.3 * y + 0.2 * z > 0.75 * L, jump, 1.0)  # tilted plane
+    inside = (x - 0.4 * L) ** 2 + (y - 0.5 * L) ** 2 + (z - 0.5 * L) ** 2 < (0.15 * L) ** 2
+    return jnp.where(inside, stone * rho, rho)
+
+
+def _problem(n, kinds, solver):
+    cfg = sj.Config((n, n, n), boundaries=kinds, pressure_solver=solver, solid_field=True)
+    dx = 1.0 / n
+    inflow = {"x-": jnp.ones((n, n))} if kinds[0][0] == "inflow" else {}
+    u = tuple(jax.random.normal(jax.random.PRNGKey(c), cfg.face_shape(c)) for c in range(3))
+    u = apply_velocity_bc(u, kinds, inflow)
+    beta = tuple(1.0 / r for r in cell_to_faces(_density(cfg, dx), kinds))
+    return cfg, dx, u, beta
+
+
+@pytest.mark.parametrize("case", sorted(KINDS))
+def test_projection_divergence_free_with_density_jumps(case):
+    cfg, dx, u, beta = _problem(32, KINDS[case], sj.MGPCG(rtol=1e-13))
+    un, phi, st = jax.jit(lambda u, b: project(cfg.pressure_solver, u, b, cfg.boundaries, dx, 0.01))(u, beta)
+    div = float(jnp.max(jnp.abs(divergence(un, cfg.boundaries, dx)))) * dx
+    print(f"{case}: max|div u| dx = {div:.2e} after {int(st.iterations)} MG-PCG iterations")
+    assert bool(st.converged) and div <= 1e-10
+    if case == "channel":  # all that comes in leaves through the outflow face
+        assert float(jnp.sum(un[0][-1])) == pytest.approx(float(jnp.sum(un[0][0])), rel=1e-10)
+
+
+def test_multigrid_iterations_grow_at_most_two_from_32_to_64():
+    its = {}
+    for case in ("walls", "channel"):
+        for n in (32, 64):
+            cfg, dx, u, beta = _problem(n, KINDS[case], sj.MGPCG(rtol=1e-8))
+            _, _, st = jax.jit(lambda u, b: project(cfg.pressure_solver, u, b, cfg.boundaries, dx, 0.01))(u, beta)
+            assert bool(st.converged)
+            its[case, n] = int(st.iterations)
+        print(f"{case}: MG-PCG iterations to 1e-8: 32^3 {its[case, 32]}, 64^3 {its[case, 64]}")
+        assert its[case, 64] - its[case, 32] <= 2
+
+
+def test_solvers_agree():
+    n = 16
+    cfg = sj.Config((n, n, n))
+    dx = 1.0 / n
+    u = tuple(jax.random.normal(jax.random.PRNGKey(c + 7), (n, n, n)) for c in range(3))
+    beta = (1e-3,) * 3
+    sols = {}
+    for solver in (sj.FFTSolve(), sj.MGPCG(rtol=1e-12), sj.JacobiPCG(rtol=1e-12)):
+        un, phi, st = project(solver, u, beta, cfg.boundaries, dx, 0.01)
+        sols[type(solver).__name__] = phi
+        assert float(jnp.max(jnp.abs(divergence(un, cfg.boundaries, dx)))) * dx < 1e-10
+    scale = float(jnp.max(jnp.abs(sols["FFTSolve"])))
+    for name in ("MGPCG", "JacobiPCG"):
+        assert float(jnp.max(jnp.abs(sols[name] - sols["FFTSolve"]))) <= 1e-9 * scale
+
+
+def richardson_fd(f, x0, h):
+    """Central difference extrapolated to O(h^4): with a density ratio of 1000 the solve's
+    round-off limits how small h can be, so a larger h with extrapolation is used."""
+    d = lambda h: (f(x0 + h) - f(x0 - h)) / (2 * h)
+    return (4 * d(h / 2) - d(h)) / 3
+
+
+@pytest.mark.parametrize("case", ["walls", "channel"])
+def test_gradient_wrt_density_matches_finite_difference(case):
+    n = 16
+    kinds = KINDS[case]
+    cfg = sj.Config((n, n, n), boundaries=kinds, pressure_solver=sj.MGPCG(rtol=1e-13), solid_field=True)
+    dx = 1.0 / n
+    _, _, u, _ = _problem(n, kinds, cfg.pressure_solver)
+    weight = jax.random.normal(jax.random.PRNGKey(9), cfg.face_shape(2))
+
+    def loss(stone_density):
+        rho = _density(cfg, dx, jump=1000.0, stone=stone_density)
+        beta = tuple(1.0 / r for r in cell_to_faces(rho, kinds))
+        un, phi, _ = project(cfg.pressure_solver, u, beta, kinds, dx, 0.01)
+        return jnp.sum(weight * un[2]) + 1e-6 * jnp.sum(phi * jnp.sin(jnp.arange(n)))
+
+    x0 = 2.65
+    g = jax.jit(jax.grad(loss))(x0)
+    fd = richardson_fd(loss, x0, 0.04)
+    print(f"{case}: dL/drho_s = {float(g):.10e}, central FD {float(fd):.10e}")
+    assert float(g) == pytest.approx(float(fd), rel=1e-6)
+    assert float(jax.jit(loss)(x0)) == pytest.approx(float(loss(x0)), rel=1e-12)  # jit equals eager
+
+
+def test_gradient_through_fluid_step_wrt_viscosity():
+    """Reverse mode through several steps (checkpointed scan, implicit solves) equals FD."""
+    from stonejax import scenes
+    cfg, p, s = scenes.lid_driven_cavity(8, 100.0, pressure_solver=sj.MGPCG(rtol=1e-13))
+    step = sj.make_step(cfg)
+
+    def loss(mu):
+        import equinox as eqx
+        q = eqx.tree_at(lambda q: q.mu_l, p, mu)
+        out = sj.scan_steps(step, s, q, 10)
+        return jnp.sum(out.u[0] ** 2) + jnp.sum(out.u[1] * out.u[1] ** 2)
+
+    mu0, h = float(p.mu_l), 1e-6 * float(p.mu_l)
+    g = jax.jit(jax.grad(loss))(mu0)
+    fd = (loss(mu0 + h) - loss(mu0 - h)) / (2 * h)
+    assert float(g) == pytest.approx(float(fd), rel=1e-6)
