@@ -9,7 +9,8 @@ from .config import Config
 from .errors import SimulationError
 from .fluid.advection import Central, Koren
 from .fluid.pressure import FFTSolve, JacobiPCG, MGPCG
-from .params import Params, gravity_for_slope, inflow_from_discharge, make_params
+from .fluid.vof import PLIC, THINC, DonorAcceptor
+from .params import Params, gravity_for_slope, inflow_fraction_for_depth, inflow_from_discharge, make_params
 from .rollout import rollout, scan_steps
 from .state import State, init_state
 from .step import make_step
@@ -19,5 +20,5 @@ __version__ = "0.1.0"
 __all__ = [
     "Config", "Params", "State", "make_params", "init_state", "make_step", "rollout", "scan_steps",
     "Central", "Koren", "MGPCG", "JacobiPCG", "FFTSolve", "SimulationError", "gravity_for_slope",
-    "inflow_from_discharge", "boundaries", "errors",
+    "inflow_from_discharge", "inflow_fraction_for_depth", "PLIC", "THINC", "DonorAcceptor", "boundaries", "errors",
 ]

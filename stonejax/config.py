@@ -13,8 +13,10 @@ import dataclasses
 from .boundaries import INFLOW, KINDS, OUTFLOW, PERIODIC, WALLS
 from .fluid.advection import AdvectionScheme, Central, Koren
 from .fluid.pressure import FFTSolve, MGPCG, PressureSolver
+from .fluid.vof import PLIC, THINC, DonorAcceptor, VOFScheme
 
 _ADVECTION = {"central": Central, "koren": Koren}
+_VOF = {"plic": PLIC, "thinc": THINC, "donor_acceptor": DonorAcceptor}
 _AXES = "xyz"
 
 
@@ -34,6 +36,12 @@ class Config:
       van_driest: damp nu_t near no-slip walls.
       solid_field: the State carries a solid fraction ``a`` in (4) (held fixed until the
         stones are coupled), which makes the density variable.
+      free_surface: the State carries the liquid fraction ``f`` of (4), transported by the
+        VOF equation (6); water and air then form one fluid. A scene full of water leaves
+        it off and pays nothing for it (constant density, no transport).
+      vof: ``"plic"`` (geometric, the sharpest; default), ``"thinc"`` (THINC/WLIC,
+        algebraic and smooth), ``"donor_acceptor"`` (Hirt & Nichols, the paper's) or a
+        ``VOFScheme``.
       cfl_max: largest advective CFL number dt sum_c max|u_c| / dx allowed.
       viscous_max: largest viscous number dt max(nu + nu_t) / dx^2 allowed.
     """
@@ -45,6 +53,8 @@ class Config:
     les: bool = False
     van_driest: bool = False
     solid_field: bool = False
+    free_surface: bool = False
+    vof: object = "plic"
     cfl_max: float = 0.5
     viscous_max: float = 0.075
 
@@ -83,6 +93,14 @@ class Config:
         if not isinstance(adv, AdvectionScheme):
             raise ValueError(f"Config.advection = {adv!r}: must be a scheme name or an AdvectionScheme")
         object.__setattr__(self, "advection", adv)
+        vof = self.vof
+        if isinstance(vof, str):
+            if vof not in _VOF:
+                raise ValueError(f"Config.vof = {vof!r}: valid schemes are {tuple(_VOF)}")
+            vof = _VOF[vof]()
+        if not isinstance(vof, VOFScheme):
+            raise ValueError(f"Config.vof = {vof!r}: must be a scheme name or a VOFScheme")
+        object.__setattr__(self, "vof", vof)
         ps = self.pressure_solver
         if isinstance(ps, str):
             if ps != "auto":
@@ -93,7 +111,7 @@ class Config:
             raise ValueError(f"Config.pressure_solver = {ps!r}: must be 'auto' or a PressureSolver")
         if isinstance(ps, FFTSolve) and not self.constant_density:
             raise ValueError("Config.pressure_solver = FFTSolve() needs a constant density; this "
-                             "scene has a variable density (solid_field)")
+                             "scene has a variable density (solid_field or free_surface)")
         ps.check_grid(shape, b)
         object.__setattr__(self, "pressure_solver", ps)
         for name, lo, hi in (("cfl_max", 0.0, 2.0), ("viscous_max", 0.0, 1.0)):
@@ -104,7 +122,7 @@ class Config:
     @property
     def constant_density(self) -> bool:
         """True when rho is one number over the whole domain (no solid, no free surface)."""
-        return not self.solid_field
+        return not (self.solid_field or self.free_surface)
 
     @property
     def uniform_viscosity(self) -> bool:

@@ -37,6 +37,7 @@ class Params(eqx.Module):
         only the tangential components act (a moving lid).
       inflow: face name -> normal velocity on that face, one value per boundary cell
         (positive into the domain at a lower face) [m/s].
+      inflow_fraction: face name -> liquid fraction f of what enters there [-].
     """
 
     dx: jax.Array
@@ -52,6 +53,7 @@ class Params(eqx.Module):
     gravity: jax.Array
     wall_velocity: jax.Array
     inflow: dict
+    inflow_fraction: dict
 
     def __check_init__(self):
         for name in _POSITIVE:
@@ -68,12 +70,13 @@ class Params(eqx.Module):
 
 def make_params(config, *, dx, dt, rho=1000.0, mu=8.9e-4, rho_g=1.2, mu_g=1.8e-5, rho_s=2650.0,
                 mu_s=None, cs=0.173, a_plus=26.0, gravity=(0.0, 0.0, -9.81), wall_velocity=None,
-                inflow=None, dtype=None) -> Params:
+                inflow=None, inflow_fraction=None, dtype=None) -> Params:
     """Build and check Params for ``config``.
 
     ``wall_velocity`` maps a face name (``'y+'``) to its velocity vector; ``inflow`` maps an
     inflow face name to a scalar or a per-cell array of the normal velocity into the domain
-    (see ``inflow_from_discharge``). Values are in SI units.
+    (see ``inflow_from_discharge``), ``inflow_fraction`` the liquid fraction entering
+    there (default 1, all water; see ``inflow_fraction_for_depth``). Values are in SI units.
     """
     dtype = dtype or jnp.result_type(float)
     f = lambda v: jnp.asarray(v, dtype)
@@ -94,12 +97,24 @@ def make_params(config, *, dx, dt, rho=1000.0, mu=8.9e-4, rho_g=1.2, mu_g=1.8e-5
         flows[name] = f(v if s == 0 else -v)  # stored as the normal component (sign by side)
     if given:
         raise ValueError(f"inflow: faces {sorted(given)} are not inflow faces in this Config")
+    fractions = {}
+    given = dict(inflow_fraction or {})
+    for name in config.inflow_faces:
+        a, _ = face_index(name)
+        fshape = tuple(n for i, n in enumerate(config.shape) if i != a)
+        v = np.broadcast_to(np.asarray(given.pop(name, 1.0), float), fshape)
+        if v.min() < 0 or v.max() > 1:
+            raise ValueError(f"inflow_fraction[{name!r}]: values in [{v.min():.3g}, {v.max():.3g}]; "
+                             f"must be in [0, 1]")
+        fractions[name] = f(v)
+    if given:
+        raise ValueError(f"inflow_fraction: faces {sorted(given)} are not inflow faces in this Config")
     g = np.asarray(gravity, float)
     if g.shape != (3,):
         raise ValueError(f"gravity = {gravity!r}: must be a 3-vector [m/s^2]")
     return Params(dx=f(dx), dt=f(dt), rho_l=f(rho), rho_g=f(rho_g), rho_s=f(rho_s), mu_l=f(mu),
                   mu_g=f(mu_g), mu_s=f(mu if mu_s is None else mu_s), cs=f(cs), a_plus=f(a_plus),
-                  gravity=f(g), wall_velocity=f(wv), inflow=flows)
+                  gravity=f(g), wall_velocity=f(wv), inflow=flows, inflow_fraction=fractions)
 
 
 def gravity_for_slope(slope: float, g: float = 9.81):
@@ -111,15 +126,9 @@ def gravity_for_slope(slope: float, g: float = 9.81):
     return (g * math.sin(t), 0.0, -g * math.cos(t))
 
 
-def inflow_from_discharge(config, dx, face: str, discharge: float, depth: float | None = None):
-    """Normal inflow velocity on ``face`` that carries ``discharge`` [m^3/s] uniformly over
-    the wetted part of the face: the cells whose centre lies below ``depth`` [m] along z
-    (the whole face when ``depth`` is None; for a z face the whole face)."""
-    if discharge < 0:
-        raise ValueError(f"discharge = {discharge}: must be >= 0 [m^3/s]")
+def _wet_cells(config, dx, face, depth):
     a, _ = face_index(face)
-    dims = [i for i in range(3) if i != a]
-    fshape = tuple(config.shape[i] for i in dims)
+    fshape = tuple(config.shape[i] for i in range(3) if i != a)
     wet = np.ones(fshape, bool)
     if depth is not None and a != 2:
         height = config.shape[2] * dx
@@ -127,5 +136,20 @@ def inflow_from_discharge(config, dx, face: str, discharge: float, depth: float 
             raise ValueError(f"depth = {depth}: must be in (0, {height}] m (the domain height)")
         zc = (np.arange(config.shape[2]) + 0.5) * dx
         wet &= (zc < depth)[None, :]
+    return wet
+
+
+def inflow_fraction_for_depth(config, dx, face: str, depth: float):
+    """Liquid fraction entering through ``face``: water below ``depth`` [m], air above."""
+    return _wet_cells(config, dx, face, depth).astype(float)
+
+
+def inflow_from_discharge(config, dx, face: str, discharge: float, depth: float | None = None):
+    """Normal inflow velocity on ``face`` that carries ``discharge`` [m^3/s] uniformly over
+    the wetted part of the face: the cells whose centre lies below ``depth`` [m] along z
+    (the whole face when ``depth`` is None; for a z face the whole face)."""
+    if discharge < 0:
+        raise ValueError(f"discharge = {discharge}: must be >= 0 [m^3/s]")
+    wet = _wet_cells(config, dx, face, depth)
     area = wet.sum() * dx * dx
     return np.where(wet, discharge / area, 0.0)

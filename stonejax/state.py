@@ -22,6 +22,7 @@ class State(eqx.Module):
     p: jax.Array
     h_prev: tuple
     a: jax.Array | None
+    f: jax.Array | None
     t: jax.Array
     step: jax.Array
     errors: jax.Array
@@ -32,7 +33,21 @@ class State(eqx.Module):
     solve_residual: jax.Array
 
 
-def init_state(config, params, velocity=None, pressure=None, solid=None) -> State:
+def _fraction_field(name, value, config, dtype, enabled, flag):
+    if not enabled:
+        if value is not None:
+            raise ValueError(f"{name}: given, but Config.{flag} is False")
+        return None
+    a = jnp.zeros(config.shape, dtype) if value is None else jnp.asarray(value, dtype)
+    if a.shape != config.shape:
+        raise ValueError(f"{name}: must be a cell array of shape {config.shape}; got shape {a.shape}")
+    an = np.asarray(a)
+    if not (np.isfinite(an).all() and an.min() >= 0 and an.max() <= 1):
+        raise ValueError(f"{name}: values must be in [0, 1]; got range [{an.min():.3g}, {an.max():.3g}]")
+    return a
+
+
+def init_state(config, params, velocity=None, pressure=None, solid=None, liquid=None) -> State:
     """Initial State.
 
     Args:
@@ -40,6 +55,7 @@ def init_state(config, params, velocity=None, pressure=None, solid=None) -> Stat
         ``f(x, y, z) -> (u, v, w)`` evaluated at each component's own faces [m/s].
       pressure: None or a cell array [Pa].
       solid: solid fraction a on cells, values in [0, 1] (needs ``config.solid_field``).
+      liquid: liquid fraction f on cells, values in [0, 1] (needs ``config.free_surface``).
     """
     dtype = params.dx.dtype
     shapes = config.face_shapes
@@ -57,17 +73,10 @@ def init_state(config, params, velocity=None, pressure=None, solid=None) -> Stat
     p = jnp.zeros(config.shape, dtype) if pressure is None else jnp.asarray(pressure, dtype)
     if p.shape != config.shape:
         raise ValueError(f"pressure.shape = {p.shape}: must be {config.shape}")
-    a = None
-    if config.solid_field:
-        a = jnp.zeros(config.shape, dtype) if solid is None else jnp.asarray(solid, dtype)
-        an = np.asarray(a)
-        if a.shape != config.shape or an.min() < 0 or an.max() > 1:
-            raise ValueError(f"solid: must be a cell array of shape {config.shape} with values in [0, 1]; "
-                             f"got shape {a.shape}, range [{an.min():.3g}, {an.max():.3g}]")
-    elif solid is not None:
-        raise ValueError("solid: given, but Config.solid_field is False")
+    a = _fraction_field("solid", solid, config, dtype, config.solid_field, "solid_field")
+    f = _fraction_field("liquid", liquid, config, dtype, config.free_surface, "free_surface")
     z = lambda dt: jnp.zeros((), dt)
-    return State(u=u, p=p, h_prev=tuple(jnp.zeros_like(c) for c in u), a=a, t=z(dtype),
+    return State(u=u, p=p, h_prev=tuple(jnp.zeros_like(c) for c in u), a=a, f=f, t=z(dtype),
                  step=z(jnp.int32), errors=z(jnp.int32), error_step=jnp.int32(-1),
                  dt_stable=jnp.asarray(jnp.inf, dtype), cfl=z(dtype),
                  solve_iterations=z(jnp.int32), solve_residual=z(dtype))

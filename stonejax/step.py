@@ -7,7 +7,9 @@ Stages, in order, each under ``jax.named_scope``:
                    gradient of (2) -> u*, second-order Adams-Bashforth.
 3. ``project``     SMAC correction: solve div((1/rho) grad phi) = div u*/dt, u = u* -
                    (dt/rho) grad phi, P += phi; continuity (1).
-4. ``diagnostics`` CFL and viscous numbers, NaN check, solver convergence -> error bits.
+4. ``advect_vof``  transport of the liquid fraction by (6) with the projected velocity
+                   (only with ``Config.free_surface``).
+5. ``diagnostics`` CFL and viscous numbers, NaN check, solver convergence -> error bits.
 
 Stages that a scene does not need are absent from its program: no LES without
 ``Config.les``, uniform-viscosity stencils where rho and mu are uniform, the FFT solve
@@ -23,6 +25,7 @@ import jax.numpy as jnp
 from . import errors
 from .fluid import mixture, momentum
 from .fluid.pressure import project
+from .fluid.vof import advect_fraction
 from .state import State
 
 
@@ -42,6 +45,11 @@ def make_step(config):
         with jax.named_scope("project"):
             beta = tuple(1.0 / r for r in rho_f)
             u, phi, stats = project(config.pressure_solver, u_star, beta, kinds, params.dx, params.dt)
+        f = state.f
+        if config.free_surface:
+            with jax.named_scope("advect_vof"):
+                f = advect_fraction(config.vof, f, u, params.dt, params.dx, kinds,
+                                    params.inflow_fraction, state.step % 2 == 1)
         with jax.named_scope("diagnostics"):
             cfl, visc, speed = momentum.stability_numbers(params, state.u, nu_max)
             dt_stable = jnp.minimum(config.cfl_max * params.dx / jnp.maximum(speed, 1e-30),
@@ -53,7 +61,7 @@ def make_step(config):
                     | jnp.where(finite, 0, errors.NAN)).astype(jnp.int32)
             first = (state.errors == 0) & (bits != 0)
         return State(
-            u=u, p=state.p + phi, h_prev=h, a=state.a, t=state.t + params.dt, step=state.step + 1,
+            u=u, p=state.p + phi, h_prev=h, a=state.a, f=f, t=state.t + params.dt, step=state.step + 1,
             errors=state.errors | bits,
             error_step=jnp.where(first, state.step, state.error_step),
             dt_stable=jnp.where(first, dt_stable.astype(state.dt_stable.dtype), state.dt_stable),

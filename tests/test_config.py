@@ -76,7 +76,7 @@ def test_initial_fields_checked():
     cfg = sj.Config((8, 8, 8), solid_field=True)
     p = sj.make_params(cfg, dx=0.1, dt=1e-3)
     import numpy as np
-    with pytest.raises(ValueError, match=r"solid: .*values in \[0, 1\]"):
+    with pytest.raises(ValueError, match=r"solid: values must be in \[0, 1\]"):
         sj.init_state(cfg, p, solid=np.full((8, 8, 8), 1.5))
     with pytest.raises(ValueError, match=r"velocity\[0\].shape = \(9, 8, 8\): must be \(8, 8, 8\)"):
         sj.init_state(cfg, p, velocity=(np.zeros((9, 8, 8)), np.zeros((8, 8, 8)), np.zeros((8, 8, 8))))

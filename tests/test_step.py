@@ -137,3 +137,27 @@ def test_default_viscous_limit_sets_bit():
     with pytest.raises(sj.SimulationError, match="viscous stability number") as e:
         sj.rollout(sj.make_step(cfg), s, p, 2)
     assert e.value.dt_stable == pytest.approx(0.075 / n**2, rel=1e-9)
+
+
+def test_duct_inflow_discharge_leaves_through_outflow():
+    """Inflow of a discharge Q over the lower part of the x- face, zero pressure at x+:
+    every step the outflow face carries Q exactly (continuity (1)), and the flow develops."""
+    cfg = sj.Config((16, 6, 8), boundaries=(("inflow", "outflow"), ("free_slip", "free_slip"), ("no_slip", "no_slip")),
+                    advection="koren")
+    dx, q = 0.05, 0.012
+    profile = sj.inflow_from_discharge(cfg, dx, "x-", q, depth=0.25)
+    assert profile.sum() * dx * dx == pytest.approx(q, rel=1e-12)
+    p = sj.make_params(cfg, dx=dx, dt=2e-3, rho=1000.0, mu=1e-3, gravity=(0, 0, -9.81), inflow={"x-": profile})
+    out = sj.rollout(sj.make_step(cfg), sj.init_state(cfg, p), p, 40)
+    outflow = float(jnp.sum(out.u[0][-1])) * dx * dx
+    inflow = float(jnp.sum(out.u[0][0])) * dx * dx
+    assert inflow == pytest.approx(q, rel=1e-12) and outflow == pytest.approx(q, rel=1e-8)
+    # hydrostatic pressure builds up against gravity: the bottom is higher than the top
+    assert float(out.p[8, 3, 0] - out.p[8, 3, -1]) == pytest.approx(1000 * 9.81 * 7 * dx, rel=0.05)
+
+
+def test_gravity_for_slope():
+    g = np.array(sj.gravity_for_slope(1 / 20))
+    assert np.linalg.norm(g) == pytest.approx(9.81) and g[0] / -g[2] == pytest.approx(1 / 20)
+    with pytest.raises(ValueError, match="slope = 1.5: must be in"):
+        sj.gravity_for_slope(1.5)

@@ -18,6 +18,10 @@ from ..ops import cell_to_faces
 def properties(config, params, state):
     """Cell density [kg/m^3] and dynamic viscosity [Pa s]; scalars where uniform."""
     rho, mu = params.rho_l, params.mu_l
+    if config.free_surface:
+        f = state.f
+        rho = f * rho + (1 - f) * params.rho_g
+        mu = f * mu + (1 - f) * params.mu_g
     if config.solid_field:
         a = state.a
         rho = a * params.rho_s + (1 - a) * rho

@@ -1,0 +1,216 @@
+"""Free-surface transport of the liquid fraction f, equation (6) of the paper:
+
+    df/dt + div(f u) = 0,
+
+with the face velocities u of the projected (divergence-free) field. The update is split by
+direction (x, y, z on even steps, z, y, x on odd ones) in flux form with the dilatation
+term of Weymouth & Yue (2010):
+
+    f <- f - (F_{i+1/2} - F_{i-1/2}) + c_i (C_{i+1/2} - C_{i-1/2}),   c_i = [f_i^n >= 1/2],
+
+where C = u dt / dx is the face Courant number and F the liquid volume (in cell volumes)
+that crosses the face in the sweep. Fluxes telescope, so the liquid volume in a closed box
+changes only by sum_i c_i (div u)_i dt, that is, to the tolerance of the pressure solve
+(to round-off when the projection is exact); with |C| <= 1/2 per sweep f stays in [0, 1].
+
+Flux schemes (``Config.vof``):
+
+``DonorAcceptor``  Hirt & Nichols (1981), the paper's scheme: the donor's fraction, or the
+                   acceptor's where the interface lies across the flow, limited by what the
+                   donor holds. Piecewise constant: its gradient with respect to f is zero
+                   almost everywhere except through the donor value.
+``PLIC``           geometric piecewise-linear interface (Youngs 1982 normal; plane-cube
+                   volumes of Scardovelli & Zaleski 2000), as Basilisk's vof.h: the sharpest.
+                   Its flux is a smooth function of f and of the normal inside each region of
+                   the plane-cube formula, so gradients flow; the plane constant comes from a
+                   bisection whose derivative is supplied by the implicit function.
+``THINC``          THINC/WLIC (Xiao, Honma & Kono 2005; Yokoi 2007): inside interface cells a
+                   tanh profile of sharpness ``beta`` along the sweep, weighted by the
+                   interface normal's component, integrated exactly over the swept part of
+                   the donor. Smooth in f (tanh, log cosh), so gradients flow through it;
+                   zero gradient only where f is within ``eps`` of 0 or 1 (there it is the
+                   upwind flux) and through sign(u), sign(grad f) and |n| (undefined on
+                   measure-zero sets).
+"""
+from __future__ import annotations
+
+import abc
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+
+from ..boundaries import FACE_NAMES, INFLOW, PERIODIC
+from ..ops import diff, offset, window
+from .plic import plane_alpha, plane_volume
+
+
+class VOFScheme(eqx.Module):
+    """Liquid volume (in cell volumes) that leaves a donor cell through one face in a sweep."""
+
+    @abc.abstractmethod
+    def flux(self, courant, upper, f_donor, f_acceptor, grad, d):
+        """Args (arrays on the faces): |C|; whether the face is the donor's upper face along
+        the sweep axis ``d``; the donor's and the acceptor's fractions; the donor's Youngs
+        gradient of f (three arrays). Returns the crossing volume, in [max(0, |C| - (1 -
+        f_donor)), min(|C|, f_donor)]."""
+
+
+def _weight(grad, d):
+    """|n_d| / |n|_1: how much the interface normal points along the sweep."""
+    norm1 = sum(jnp.abs(g) for g in grad)
+    return jnp.abs(grad[d]) / jnp.where(norm1 > 0, norm1, 1.0)
+
+
+def _bounded(vol, courant, f_donor):
+    return jnp.clip(vol, jnp.maximum(courant - (1 - f_donor), 0.0), jnp.minimum(courant, f_donor))
+
+
+class DonorAcceptor(VOFScheme):
+    """Hirt & Nichols (1981) donor-acceptor flux."""
+
+    def flux(self, courant, upper, f_donor, f_acceptor, grad, d):
+        # interface across the flow (normal mostly along the sweep): the acceptor's value
+        f_ad = jnp.where(_weight(grad, d) >= 0.5, f_acceptor, f_donor)
+        extra = jnp.maximum((1 - f_ad) * courant - (1 - f_donor), 0.0)
+        return jnp.minimum(f_ad * courant + extra, f_donor)
+
+
+def _log_cosh(x):
+    a = jnp.abs(x)
+    return a + jnp.log1p(jnp.exp(-2 * a)) - jnp.log(2.0)
+
+
+class THINC(VOFScheme):
+    """THINC/WLIC flux with sharpness ``beta`` (3.5 by default)."""
+
+    beta: float = 3.5
+    eps: float = 1e-8
+
+    def flux(self, courant, upper, f_donor, f_acceptor, grad, d):
+        b = self.beta
+        toward_exit = jnp.where(upper, grad[d], -grad[d])
+        g = jnp.where(toward_exit >= 0, 1.0, -1.0)  # +1: liquid towards the exit face
+        active = (f_donor > self.eps) & (f_donor < 1 - self.eps) & (toward_exit != 0)
+        fs = jnp.where(active, f_donor, 0.5)
+        # profile H(x') = (1 + g tanh(b (x' - x0))) / 2 on the donor, x' = 1 at the exit
+        # face; its mean is f: tanh(b x0) = (cosh b - e^K) / sinh b, K = 2 b (f - 1/2) g
+        k = 2 * b * (fs - 0.5) * g
+        t0 = jnp.clip((jnp.cosh(b) - jnp.exp(k)) / jnp.sinh(b), -1 + 1e-15, 1 - 1e-15)
+        x0 = jnp.arctanh(t0) / b
+        c = courant
+        thinc = _bounded(0.5 * c + g / (2 * b) * (_log_cosh(b * (1 - x0)) - _log_cosh(b * (1 - c - x0))), c, fs)
+        upwind = f_donor * c
+        w = _weight(grad, d)
+        return jnp.where(active, w * thinc + (1 - w) * upwind, upwind)
+
+
+class PLIC(VOFScheme):
+    """Geometric flux of the piecewise-linear interface: Youngs' normal, the plane through
+    the donor holding its fraction (``plic.plane_alpha``), and the exact liquid volume in
+    the swept part of the donor (``plic.plane_volume``)."""
+
+    eps: float = 1e-10
+
+    def flux(self, courant, upper, f_donor, f_acceptor, grad, d):
+        m = jnp.stack([-g for g in grad], axis=-1)  # points from liquid to gas
+        has_normal = jnp.sum(jnp.abs(m), axis=-1) > 0
+        active = (f_donor > self.eps) & (f_donor < 1 - self.eps) & has_normal
+        fs = jnp.where(active, f_donor, 0.5)
+        m = jnp.where(has_normal[..., None], m, jnp.asarray([1.0, 0.0, 0.0], m.dtype))
+        alpha = plane_alpha(m, fs)
+        c = courant
+        md = m[..., d]
+        # the swept slab, rescaled to a unit cube: x_d = 1 - c + c x' (upper) or c x' (lower)
+        alpha_s = jnp.where(upper, alpha - md * (1 - c), alpha)
+        m_s = m.at[..., d].set(md * c)
+        vol = _bounded(c * plane_volume(m_s, alpha_s), c, fs)
+        return jnp.where(active, vol, f_donor * c)
+
+
+def _pad_fraction(f, kinds, inflow_fraction, width):
+    """Ghost cells for f: wrap, even reflection at walls and outflow, the inflow's
+    fraction at inflow faces."""
+    for axis in range(3):
+        lo, hi = kinds[axis]
+        if lo == PERIODIC:
+            idx = jnp.arange(-width, f.shape[axis] + width) % f.shape[axis]
+            f = jnp.take(f, idx, axis=axis)
+            continue
+        parts = []
+        n = f.shape[axis]
+        for side, kind in ((0, lo), (1, hi)):
+            if kind == INFLOW:
+                g = jnp.expand_dims(inflow_fraction[FACE_NAMES[axis][side]], axis).astype(f.dtype)
+                shape = list(f.shape)
+                shape[axis] = 1
+                layers = [jnp.broadcast_to(g, shape)] * width
+            else:
+                take = (lambda k: k) if side == 0 else (lambda k: n - 1 - k)
+                layers = [jax.lax.slice_in_dim(f, take(k), take(k) + 1, axis=axis) for k in range(width)]
+            parts.append(layers)
+        f = jnp.concatenate(parts[0][::-1] + [f] + parts[1], axis=axis)
+    return f
+
+
+def _youngs_component(fp, shape, a, kinds):
+    """d f / d x_a (times 2 dx) at the cells of ``shape`` padded by one layer, from f padded
+    by two."""
+    # central difference on a block one larger than ``out`` in the transverse directions
+    ext = tuple(n + 4 if b != a else n + 2 for b, n in enumerate(shape))
+    start = tuple(-2 if b != a else -1 for b in range(3))
+    cd = 0.5 * (window(fp, 2, offset(a, 1, start), ext) - window(fp, 2, offset(a, -1, start), ext))
+    for b in range(3):
+        if b == a:
+            continue
+        if kinds[b][0] == PERIODIC and shape[b] == 1:
+            cd = jax.lax.slice_in_dim(cd, 1, cd.shape[b] - 1, axis=b)
+            continue
+        n = cd.shape[b]
+        cd = 0.25 * (jax.lax.slice_in_dim(cd, 0, n - 2, axis=b) + 2 * jax.lax.slice_in_dim(cd, 1, n - 1, axis=b)
+                     + jax.lax.slice_in_dim(cd, 2, n, axis=b))
+    return cd
+
+
+def _sweep(scheme, f, courant, dilatation, d, kinds, inflow_fraction):
+    """One directional sweep along axis d."""
+    shape = f.shape
+    fp = _pad_fraction(f, kinds, inflow_fraction, 2)
+    # interface normal at cell centres (Youngs 1982): central differences smoothed by
+    # (1, 2, 1)/4 across, on the field padded by one layer
+    grads = [_youngs_component(fp, shape, a, kinds) for a in range(3)]
+    length = list(shape)
+    if kinds[d][0] != PERIODIC:
+        length[d] += 1
+    w = lambda arr, pad, k: window(arr, pad, offset(d, k), length)
+    pos = courant >= 0
+    # donor and acceptor at face m: cells m - 1 and m
+    f_m1, f_0 = w(fp, 2, -1), w(fp, 2, 0)
+    f_don = jnp.where(pos, f_m1, f_0)
+    f_acc = jnp.where(pos, f_0, f_m1)
+    grad = tuple(jnp.where(pos, w(g, 1, -1), w(g, 1, 0)) for g in grads)
+    vol = scheme.flux(jnp.abs(courant), pos, f_don, f_acc, grad, d)
+    F = jnp.where(pos, vol, -vol)
+    if kinds[d][0] == PERIODIC:
+        dF = jnp.roll(F, -1, axis=d) - F
+        dC = jnp.roll(courant, -1, axis=d) - courant
+    else:
+        dF, dC = diff(F, d), diff(courant, d)
+    return f - dF + dilatation * dC
+
+
+def advect_fraction(scheme, f, u, dt, dx, kinds, inflow_fraction, odd_step):
+    """Advance f by one step of (6) with the face velocities u. ``odd_step`` (traced bool)
+    reverses the order of the sweeps."""
+    courant = tuple(c * (dt / dx) for c in u)
+    dilatation = (f >= 0.5).astype(f.dtype)
+    axes = tuple(d for d in range(3) if not (kinds[d][0] == PERIODIC and f.shape[d] == 1))
+
+    def run(order):
+        def go(f):
+            for d in order:
+                f = _sweep(scheme, f, courant[d], dilatation, d, kinds, inflow_fraction)
+            return f
+        return go
+
+    return jax.lax.cond(odd_step, run(axes[::-1]), run(axes), f)
