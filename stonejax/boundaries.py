@@ -55,13 +55,15 @@ def _at(a, axis, k, side):
 
 
 def _wrap(a, axis, width):
+    """Periodic ghost layers: ``width`` cells from the far side on each side."""
     n = a.shape[axis]
-    reps = -(-width // n) + 2
-    tiled = jnp.concatenate([a] * reps, axis=axis) if reps > 1 else a
+    if n < width:  # thinner than the ghost band: index modulo n
+        return jnp.take(a, jnp.arange(-width, n + width) % n, axis=axis)
     idx = [slice(None)] * a.ndim
-    start = (reps // 2) * n - width
-    idx[axis] = slice(start, start + n + 2 * width)
-    return tiled[tuple(idx)]
+    idx[axis] = slice(n - width, n)
+    lo = a[tuple(idx)]
+    idx[axis] = slice(0, width)
+    return jnp.concatenate([lo, a, a[tuple(idx)]], axis=axis)
 
 
 def pad_velocity_component(u, comp, kinds, wall_velocity, width):

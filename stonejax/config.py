@@ -28,7 +28,9 @@ class Config:
       shape: cells along x, y, z.
       boundaries: per axis, the (lower, upper) boundary kinds, from
         ``periodic, no_slip, free_slip, inflow, outflow``.
-      advection: ``"central"``, ``"koren"`` or an ``AdvectionScheme``.
+      advection: ``"central"``, ``"koren"``, an ``AdvectionScheme``, or ``"auto"``: Koren
+        with a free surface (central advection is unstable across the water-air density
+        jump: tests/test_vof.py), central elsewhere. The choice is recorded in the field.
       pressure_solver: a ``PressureSolver``, or ``"auto"``: the FFT solve where the density
         is constant and the box periodic, multigrid-preconditioned CG elsewhere. The choice
         is recorded in the field after construction.
@@ -48,7 +50,7 @@ class Config:
 
     shape: tuple
     boundaries: tuple = ((PERIODIC, PERIODIC),) * 3
-    advection: object = "central"
+    advection: object = "auto"
     pressure_solver: object = "auto"
     les: bool = False
     van_driest: bool = False
@@ -86,6 +88,8 @@ class Config:
             raise ValueError("Config.boundaries: an inflow face needs an outflow face for the "
                              "water to leave (the pressure equation has no solution otherwise)")
         adv = self.advection
+        if adv == "auto":
+            adv = "koren" if self.free_surface else "central"
         if isinstance(adv, str):
             if adv not in _ADVECTION:
                 raise ValueError(f"Config.advection = {adv!r}: valid schemes are {tuple(_ADVECTION)}")

@@ -9,9 +9,11 @@ term of Weymouth & Yue (2010):
     f <- f - (F_{i+1/2} - F_{i-1/2}) + c_i (C_{i+1/2} - C_{i-1/2}),   c_i = [f_i^n >= 1/2],
 
 where C = u dt / dx is the face Courant number and F the liquid volume (in cell volumes)
-that crosses the face in the sweep. Fluxes telescope, so the liquid volume in a closed box
-changes only by sum_i c_i (div u)_i dt, that is, to the tolerance of the pressure solve
-(to round-off when the projection is exact); with |C| <= 1/2 per sweep f stays in [0, 1].
+that crosses the face in the sweep. The divergence that the pressure solve leaves,
+(div u)_i dt, is subtracted from the dilatation term in equal parts over the sweeps, so the
+dilatation terms of a cell sum to zero: fluxes telescope and the liquid volume of a closed
+box is conserved to round-off. With |C| <= 1/2 per sweep f stays in [0, 1], to round-off
+plus the solver's divergence residual.
 
 Flux schemes (``Config.vof``):
 
@@ -41,7 +43,7 @@ import jax
 import jax.numpy as jnp
 
 from ..boundaries import FACE_NAMES, INFLOW, PERIODIC
-from ..ops import diff, offset, window
+from ..ops import diff, divergence, offset, window
 from .plic import plane_alpha, plane_volume
 
 
@@ -172,7 +174,7 @@ def _youngs_component(fp, shape, a, kinds):
     return cd
 
 
-def _sweep(scheme, f, courant, dilatation, d, kinds, inflow_fraction):
+def _sweep(scheme, f, courant, dilatation, d, kinds, inflow_fraction, residual):
     """One directional sweep along axis d."""
     shape = f.shape
     fp = _pad_fraction(f, kinds, inflow_fraction, 2)
@@ -186,8 +188,10 @@ def _sweep(scheme, f, courant, dilatation, d, kinds, inflow_fraction):
     pos = courant >= 0
     # donor and acceptor at face m: cells m - 1 and m
     f_m1, f_0 = w(fp, 2, -1), w(fp, 2, 0)
-    f_don = jnp.where(pos, f_m1, f_0)
-    f_acc = jnp.where(pos, f_0, f_m1)
+    # the flux laws see fractions clamped to [0, 1]: a round-off excursion outside must not
+    # let a face carry more than its swept volume (it would grow from step to step)
+    f_don = jnp.clip(jnp.where(pos, f_m1, f_0), 0.0, 1.0)
+    f_acc = jnp.clip(jnp.where(pos, f_0, f_m1), 0.0, 1.0)
     grad = tuple(jnp.where(pos, w(g, 1, -1), w(g, 1, 0)) for g in grads)
     vol = scheme.flux(jnp.abs(courant), pos, f_don, f_acc, grad, d)
     F = jnp.where(pos, vol, -vol)
@@ -196,7 +200,7 @@ def _sweep(scheme, f, courant, dilatation, d, kinds, inflow_fraction):
         dC = jnp.roll(courant, -1, axis=d) - courant
     else:
         dF, dC = diff(F, d), diff(courant, d)
-    return f - dF + dilatation * dC
+    return f - dF + dilatation * (dC - residual)
 
 
 def advect_fraction(scheme, f, u, dt, dx, kinds, inflow_fraction, odd_step):
@@ -205,11 +209,15 @@ def advect_fraction(scheme, f, u, dt, dx, kinds, inflow_fraction, odd_step):
     courant = tuple(c * (dt / dx) for c in u)
     dilatation = (f >= 0.5).astype(f.dtype)
     axes = tuple(d for d in range(3) if not (kinds[d][0] == PERIODIC and f.shape[d] == 1))
+    # the discrete divergence left by the pressure solve, shared out over the sweeps so the
+    # dilatation terms sum to zero in every cell: the liquid volume is then conserved to
+    # round-off whatever the solver tolerance
+    residual = divergence(u, kinds, dx) * dt / len(axes)
 
     def run(order):
         def go(f):
             for d in order:
-                f = _sweep(scheme, f, courant[d], dilatation, d, kinds, inflow_fraction)
+                f = _sweep(scheme, f, courant[d], dilatation, d, kinds, inflow_fraction, residual)
             return f
         return go
 

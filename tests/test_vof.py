@@ -1,0 +1,117 @@
+"""Free surface: VOF transport (6) and the one-fluid water-air mixture (4)."""
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import stonejax as sj
+from stonejax.fluid.plic import plane_alpha, plane_volume
+from stonejax.fluid.vof_cases import reversed_vortex, zalesak
+
+SCHEMES = ["plic", "thinc", "donor_acceptor"]
+WALL, P = ("no_slip", "no_slip"), ("periodic", "periodic")
+
+
+def test_plane_volume_against_sampling():
+    rng = np.random.default_rng(1)
+    pts = rng.random((400_000, 3))
+    for k in range(40):
+        m = rng.normal(size=3)
+        if k % 3 == 0:
+            m[k % 3] = 0.0  # 2-D interfaces
+        if k % 5 == 0:
+            m[:2] = 0.0  # 1-D
+        alpha = rng.uniform(np.minimum(m, 0).sum(), np.maximum(m, 0).sum())
+        v = float(plane_volume(jnp.asarray(m), jnp.asarray(alpha)))
+        assert abs(v - float((pts @ m <= alpha).mean())) < 5e-3  # 3 sigma of the sampling
+        assert float(plane_volume(jnp.asarray(m), plane_alpha(jnp.asarray(m), jnp.asarray(v)))) == pytest.approx(v, abs=1e-12)
+
+
+def _slosh(scheme, n=(16, 1, 8), steps=10_000, advection="auto"):
+    cfg = sj.Config(n, boundaries=(WALL, P, WALL), free_surface=True, vof=scheme, advection=advection,
+                    pressure_solver=sj.MGPCG(rtol=1e-8))
+    dx = 0.02
+    x, _, z = sj.grid.cell_coordinates(cfg, dx)
+    surface = 0.08 + 0.3 * (x - 0.16)  # tilted, cutting cells at all fractions
+    f0 = jnp.clip((surface - (z - dx / 2)) / dx, 0.0, 1.0)
+    p = sj.make_params(cfg, dx=dx, dt=2e-4, rho=1000.0, mu=1e-3, rho_g=1.2, mu_g=1.8e-5)
+    s = sj.init_state(cfg, p, liquid=f0)
+    return f0, sj.rollout(sj.make_step(cfg), s, p, steps, chunk=2500)
+
+
+@pytest.mark.parametrize("scheme", ["plic", "thinc", pytest.param("donor_acceptor", marks=pytest.mark.xfail(
+    strict=True, reason="split donor-acceptor overshoots [0, 1] by about 1e-7 (volume is still conserved "
+                        "to 1e-14): its downwind acceptor value is not consistent with the dilatation term"))])
+def test_sloshing_tank_conserves_liquid_and_stays_bounded(scheme):
+    f0, out = _slosh(scheme)
+    drift = abs(float(jnp.sum(out.f)) - float(jnp.sum(f0))) / float(jnp.sum(f0))
+    lo, hi = float(jnp.min(out.f)), float(jnp.max(out.f))
+    speed = max(float(jnp.max(jnp.abs(c))) for c in out.u)
+    print(f"{scheme}: 10^4 steps, relative volume drift {drift:.2e}, f in [{lo:.2e}, 1 + {hi - 1:.2e}], "
+          f"max |u| {speed:.3f} m/s")
+    assert drift <= 1e-12 and lo >= -1e-12 and hi <= 1 + 1e-12
+    assert speed > 0.05  # the surface did slosh
+
+
+def test_central_advection_fails_at_the_water_air_jump():
+    """Where the method fails: non-dissipative central advection of momentum across a
+    density jump of 830 lets the air velocity grow; the run stops itself with the error bits
+    (hence Config(advection="auto") takes the bounded Koren scheme with a free surface)."""
+    assert isinstance(sj.Config((8, 1, 8), free_surface=True).advection, sj.Koren)
+    with pytest.raises(sj.SimulationError, match="advective CFL") as e:
+        _slosh("plic", advection="central", steps=8000)
+    print(f"central advection, sloshing tank: stopped at step {e.value.step}")
+    assert 1000 < e.value.step < 8000
+
+
+def test_hydrostatic_water_under_air():
+    n_z, dx, depth = 16, 0.01, 0.10
+    cfg = sj.Config((4, 4, n_z), boundaries=(WALL, WALL, WALL), free_surface=True)
+    _, _, z = sj.grid.cell_coordinates(cfg, dx)
+    f0 = (z < depth).astype(float)
+    p = sj.make_params(cfg, dx=dx, dt=1e-3, rho=1000.0, mu=8.9e-4, rho_g=1.2, mu_g=1.8e-5)
+    out = sj.rollout(sj.make_step(cfg), sj.init_state(cfg, p, liquid=f0), p, 1000)
+    speed = max(float(jnp.max(jnp.abs(c))) for c in out.u)
+    g = 9.81
+    dp = float(out.p[2, 2, 0] - out.p[2, 2, -1])  # bottom cell centre minus top cell centre
+    height = n_z * dx
+    expect = 1000.0 * g * (depth - dx / 2) + 1.2 * g * (height - depth - dx / 2)
+    print(f"hydrostatic: max |u| = {speed:.2e} m/s, bottom-top pressure {dp:.4f} Pa (analytic {expect:.4f})")
+    assert float(out.t) == pytest.approx(1.0)
+    assert speed <= 1e-6
+    assert dp == pytest.approx(expect, rel=1e-3)
+    # f moves only by the divergence the pressure solve leaves (velocities of 1e-8 m/s)
+    assert float(jnp.max(jnp.abs(out.f - f0))) <= 1e-9
+
+
+@pytest.mark.parametrize("scheme", SCHEMES)
+def test_reversed_vortex_coarse(scheme):
+    """Time-reversed single vortex at N = 32 (the slow test runs 64 and 128)."""
+    (f0, f1), _ = reversed_vortex(32, scheme)
+    l1 = float(np.abs(f1 - f0).mean())
+    print(f"reversed vortex N=32 {scheme}: L1 = {l1:.4f} (Basilisk PLIC 0.0609)")
+    assert l1 < 0.1 and f1.min() >= -1e-12 and f1.max() <= 1 + 1e-12
+    assert abs(f1.sum() - f0.sum()) <= 1e-12 * f0.sum()
+
+
+def test_bad_free_surface_input():
+    cfg = sj.Config((8, 4, 8), boundaries=(("inflow", "outflow"), WALL, ("no_slip", "outflow")), free_surface=True)
+    p = sj.make_params(cfg, dx=0.1, dt=1e-3, inflow={"x-": 1.0})
+    with pytest.raises(ValueError, match=r"liquid: values must be in \[0, 1\]; got range \[-0.5"):
+        sj.init_state(cfg, p, liquid=np.full((8, 4, 8), -0.5))
+    with pytest.raises(ValueError, match=r"inflow_fraction\['x-'\]: values in \[2, 2\]; must be in \[0, 1\]"):
+        sj.make_params(cfg, dx=0.1, dt=1e-3, inflow={"x-": 1.0}, inflow_fraction={"x-": 2.0})
+    with pytest.raises(ValueError, match=r"depth = 1.5: must be in \(0, 0.8"):
+        sj.inflow_fraction_for_depth(cfg, 0.1, "x-", 1.5)
+    with pytest.raises(ValueError, match="liquid: given, but Config.free_surface is False"):
+        sj.init_state(sj.Config((8, 8, 8)), sj.make_params(sj.Config((8, 8, 8)), dx=0.1, dt=1e-3), liquid=np.ones((8, 8, 8)))
+    with pytest.raises(ValueError, match="Config.vof = 'youngs'"):
+        sj.Config((8, 8, 8), free_surface=True, vof="youngs")
+
+
+def test_full_of_water_pays_nothing_for_vof():
+    full = sj.Config((8, 8, 8))
+    assert full.constant_density and isinstance(full.pressure_solver, sj.FFTSolve)
+    p = sj.make_params(full, dx=0.1, dt=1e-3)
+    assert sj.init_state(full, p).f is None
+    free = sj.Config((8, 8, 8), free_surface=True)
+    assert not free.constant_density and isinstance(free.pressure_solver, sj.MGPCG)
