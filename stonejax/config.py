@@ -90,21 +90,8 @@ class Config:
         adv = self.advection
         if adv == "auto":
             adv = "koren" if self.free_surface else "central"
-        if isinstance(adv, str):
-            if adv not in _ADVECTION:
-                raise ValueError(f"Config.advection = {adv!r}: valid schemes are {tuple(_ADVECTION)}")
-            adv = _ADVECTION[adv]()
-        if not isinstance(adv, AdvectionScheme):
-            raise ValueError(f"Config.advection = {adv!r}: must be a scheme name or an AdvectionScheme")
-        object.__setattr__(self, "advection", adv)
-        vof = self.vof
-        if isinstance(vof, str):
-            if vof not in _VOF:
-                raise ValueError(f"Config.vof = {vof!r}: valid schemes are {tuple(_VOF)}")
-            vof = _VOF[vof]()
-        if not isinstance(vof, VOFScheme):
-            raise ValueError(f"Config.vof = {vof!r}: must be a scheme name or a VOFScheme")
-        object.__setattr__(self, "vof", vof)
+        object.__setattr__(self, "advection", _resolve("advection", adv, _ADVECTION, AdvectionScheme))
+        object.__setattr__(self, "vof", _resolve("vof", self.vof, _VOF, VOFScheme))
         ps = self.pressure_solver
         if isinstance(ps, str):
             if ps != "auto":
@@ -155,6 +142,17 @@ class Config:
     @property
     def wall_faces(self) -> tuple:
         return tuple((a, s) for a in range(3) for s in range(2) if self.boundaries[a][s] in WALLS)
+
+
+def _resolve(field, value, table, base):
+    """A scheme given by name (a key of ``table``) or as an instance of ``base``."""
+    if isinstance(value, str):
+        if value not in table:
+            raise ValueError(f"Config.{field} = {value!r}: valid schemes are {tuple(table)}")
+        value = table[value]()
+    if not isinstance(value, base):
+        raise ValueError(f"Config.{field} = {value!r}: must be a scheme name or a {base.__name__}")
+    return value
 
 
 def _is_seq(x):
