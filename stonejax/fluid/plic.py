@@ -7,8 +7,8 @@ above one half, and take the closed form of the region that alpha lies in. Degen
 normals (one or two components zero, the 2-D and 1-D cases) are the limits of the same
 formulas, selected so that no branch divides by zero.
 
-``plane_alpha`` inverts it: bisection to round-off, then one Newton step taken with the
-bisection result held constant, so that the value is the bisection's and the derivative is
+``plane_alpha`` inverts it: 24 bisection steps, then one Newton step from their midpoint
+held constant, so the value converges quadratically (to about 1e-14) and the derivative is
 the implicit-function one, d alpha / d f = 1 / (dV / d alpha).
 """
 from __future__ import annotations
@@ -54,7 +54,7 @@ def plane_volume(m, alpha):
     return jnp.clip(jnp.where(upper, 1.0 - v, v), 0.0, 1.0)
 
 
-def plane_alpha(m, f, iterations=60):
+def plane_alpha(m, f, iterations=24):
     """alpha such that plane_volume(m, alpha) = f, for 0 < f < 1."""
     lo = jnp.sum(jnp.minimum(m, 0.0), axis=-1)
     hi = jnp.sum(jnp.maximum(m, 0.0), axis=-1)
@@ -68,7 +68,8 @@ def plane_alpha(m, f, iterations=60):
 
     lo, hi = jax.lax.fori_loop(0, iterations, body, (jax.lax.stop_gradient(lo), jax.lax.stop_gradient(hi)))
     a0 = jax.lax.stop_gradient(0.5 * (lo + hi))
-    # value a0 (the residual term is zero to round-off), derivative from the implicit function
+    # one Newton step from the bracket's midpoint (V is C1 with a positive slope inside):
+    # the value converges quadratically, the derivative is the implicit function's
     vol, slope = jax.jvp(lambda a: plane_volume(m, a), (a0,), (jnp.ones_like(a0),))
     slope = jnp.where(slope > 0, slope, 1.0)
-    return a0 - (vol - f) / slope + jax.lax.stop_gradient((vol - f) / slope)
+    return jnp.clip(a0 - (vol - f) / slope, jax.lax.stop_gradient(lo), jax.lax.stop_gradient(hi))
