@@ -15,7 +15,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from .boundaries import FACE_NAMES, face_index
+from .boundaries import face_index
 
 _POSITIVE = ("dx", "dt", "rho_l", "rho_g", "rho_s", "mu_l", "mu_g", "mu_s", "a_plus")
 

@@ -2,7 +2,6 @@
 convergence independent of the grid, and implicit gradients."""
 import jax
 import jax.numpy as jnp
-import numpy as np
 import pytest
 
 import stonejax as sj

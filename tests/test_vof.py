@@ -5,7 +5,7 @@ import pytest
 
 import stonejax as sj
 from stonejax.fluid.plic import plane_alpha, plane_volume
-from stonejax.fluid.vof_cases import reversed_vortex, zalesak
+from stonejax.fluid.vof_cases import reversed_vortex
 
 SCHEMES = ["plic", "thinc", "donor_acceptor"]
 WALL, P = ("no_slip", "no_slip"), ("periodic", "periodic")

@@ -17,11 +17,10 @@ from __future__ import annotations
 import jax.numpy as jnp
 
 from ..boundaries import apply_velocity_bc, pad_cells, pad_velocity_component
-from ..ops import gradient
+from ..ops import faces_to_cells, gradient
 from .advection import advection
 from .diffusion import viscous_stress_divergence, viscous_uniform
 from .les import smagorinsky, van_driest_damping
-from ..ops import faces_to_cells
 
 
 def explicit_acceleration(config, params, u, rho, mu, rho_f):

@@ -38,7 +38,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from ..boundaries import OUTFLOW, PERIODIC, pad_cells, pressure_sign
-from ..ops import divergence, gradient
+from ..ops import divergence, gradient, offset, window
 
 
 class SolveStats(NamedTuple):
@@ -91,11 +91,11 @@ class PoissonOperator(eqx.Module):
 
     def __call__(self, x):
         xp = pad_cells(x, self.kinds, 1, pressure_sign(self.kinds))
-        c = jax.lax.slice(xp, (1, 1, 1), tuple(n + 1 for n in self.shape))
+        c = window(xp, 1, (0, 0, 0), self.shape)
         out = 0.0
         for d in self.active_axes:
-            up = jax.lax.slice(xp, offset_start(d, 2), offset_stop(self.shape, d, 2))
-            dn = jax.lax.slice(xp, offset_start(d, 0), offset_stop(self.shape, d, 0))
+            up = window(xp, 1, offset(d, 1), self.shape)
+            dn = window(xp, 1, offset(d, -1), self.shape)
             out = out + self.hi[d] * (c - up) + self.lo[d] * (c - dn)
         return out / self.dx**2
 
@@ -117,16 +117,6 @@ class PoissonOperator(eqx.Module):
                 lo, hi = lo * wl.reshape(r), hi * wh.reshape(r)
             diag = diag + lo + hi
         return diag / self.dx**2
-
-
-def offset_start(d, k):
-    s = [1, 1, 1]
-    s[d] = k
-    return tuple(s)
-
-
-def offset_stop(shape, d, k):
-    return tuple(n + (k if a == d else 1) for a, n in enumerate(shape))
 
 
 def _face_shape(shape, kinds, d):
