@@ -54,7 +54,7 @@ def _at(a, axis, k, side):
     return a[tuple(idx)]
 
 
-def _wrap(a, axis, width):
+def wrap_periodic(a, axis, width):
     """Periodic ghost layers: ``width`` cells from the far side on each side."""
     n = a.shape[axis]
     if n < width:  # thinner than the ghost band: index modulo n
@@ -78,7 +78,7 @@ def pad_velocity_component(u, comp, kinds, wall_velocity, width):
     for axis in range(3):
         lo, hi = kinds[axis]
         if lo == PERIODIC:
-            u = _wrap(u, axis, width)
+            u = wrap_periodic(u, axis, width)
             continue
         ghosts = []
         for side, kind in ((0, lo), (1, hi)):
@@ -113,7 +113,7 @@ def pad_cells(a, kinds, width=1, sign=None):
     for axis in range(3):
         lo, hi = kinds[axis]
         if lo == PERIODIC:
-            a = _wrap(a, axis, width)
+            a = wrap_periodic(a, axis, width)
             continue
         parts = []
         for side in (0, 1):

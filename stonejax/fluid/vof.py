@@ -42,7 +42,7 @@ import equinox as eqx
 import jax
 import jax.numpy as jnp
 
-from ..boundaries import FACE_NAMES, INFLOW, PERIODIC
+from ..boundaries import FACE_NAMES, INFLOW, PERIODIC, wrap_periodic
 from ..ops import diff, divergence, offset, window
 from .plic import plane_alpha, plane_volume
 
@@ -136,8 +136,7 @@ def _pad_fraction(f, kinds, inflow_fraction, width):
     for axis in range(3):
         lo, hi = kinds[axis]
         if lo == PERIODIC:
-            idx = jnp.arange(-width, f.shape[axis] + width) % f.shape[axis]
-            f = jnp.take(f, idx, axis=axis)
+            f = wrap_periodic(f, axis, width)
             continue
         parts = []
         n = f.shape[axis]
