@@ -3,10 +3,10 @@ for each scheme at several resolutions.
 
 Run:  python benchmarks/vof_accuracy.py [--n 32,64,128] [--out benchmarks/results]
 
-Prints one JSON line per run and, last, one JSON object with ``l1`` (scheme -> N -> L1 error
-mean |f(T) - f(0)|) and ``wall_s`` (scheme -> N -> run time without compilation), with the
-device; draws ``vof_accuracy.png``: L1 against wall time, Basilisk's published PLIC errors at
-the same N drawn as reference levels.
+Prints one JSON line per run (steps, L1, compile and run time) and, last, one JSON object
+with ``l1`` (scheme -> N -> L1 error mean |f(T) - f(0)|) and ``wall_s`` (scheme -> N -> run
+time without compilation), with the device; draws ``vof_accuracy.png``: L1 against wall
+time, Basilisk's published PLIC errors at the same N drawn as reference levels.
 """
 import argparse
 import json
@@ -34,16 +34,16 @@ def main():
     l1, wall = {s: {} for s in SCHEMES}, {s: {} for s in SCHEMES}
     for scheme in SCHEMES:
         for n in ns:
-            reversed_vortex(max(8, n // 4), scheme)  # warm the caches of the small helpers
             t0 = time.perf_counter()
-            (f0, f1), steps = reversed_vortex(n, scheme)  # includes its own compile
+            (f0, f1), steps = reversed_vortex(n, scheme)  # compiles advect_many for this N
             total = time.perf_counter() - t0
             t0 = time.perf_counter()
-            reversed_vortex(n, scheme)
-            run = min(total, time.perf_counter() - t0)
+            reversed_vortex(n, scheme)  # cached program: run time only
+            run = time.perf_counter() - t0
             l1[scheme][n] = float(np.abs(f1 - f0).mean())
             wall[scheme][n] = run
             print(json.dumps(dict(scheme=scheme, n=n, steps=steps, l1=l1[scheme][n], wall_s=run,
+                                  compile_s=max(total - run, 0.0), cell_steps_per_s=n * n * steps / run,
                                   basilisk_plic=BASILISK_PLIC.get(n))), flush=True)
     try:
         import matplotlib

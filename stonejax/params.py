@@ -33,6 +33,11 @@ class Params(eqx.Module):
       mu_l, mu_g, mu_s: dynamic viscosities [Pa s].
       cs: Smagorinsky constant of (3) [-];  a_plus: van Driest constant A+ [-].
       gravity: body force per unit mass, shape (3,) [m/s^2].
+      pressure_gradient: a uniform mean pressure gradient imposed on top of the solved
+        pressure, shape (3,) [Pa/m]: it enters (2) as -G / rho. Periodic axes cannot carry
+        a mean gradient in P itself; a periodic reach of a channel under an atmosphere at
+        rest has G = rho_g g along the reach (``open_channel``), so the air is not driven
+        down the slope.
       wall_velocity: velocity of each wall, shape (3 axes, 2 sides, 3 components) [m/s];
         only the tangential components act (a moving lid).
       inflow: face name -> normal velocity on that face, one value per boundary cell
@@ -51,6 +56,7 @@ class Params(eqx.Module):
     cs: jax.Array
     a_plus: jax.Array
     gravity: jax.Array
+    pressure_gradient: jax.Array
     wall_velocity: jax.Array
     inflow: dict
     inflow_fraction: dict
@@ -62,14 +68,15 @@ class Params(eqx.Module):
                 raise ValueError(f"Params.{name} = {np.asarray(v).tolist()}: must be > 0")
         if _concrete(self.cs) and not np.all(np.asarray(self.cs) >= 0):
             raise ValueError(f"Params.cs = {np.asarray(self.cs).tolist()}: must be >= 0")
-        for name in ("gravity", "wall_velocity"):
+        for name in ("gravity", "pressure_gradient", "wall_velocity"):
             v = getattr(self, name)
             if _concrete(v) and not np.all(np.isfinite(np.asarray(v))):
                 raise ValueError(f"Params.{name} = {np.asarray(v).tolist()}: must be finite")
 
 
 def make_params(config, *, dx, dt, rho=1000.0, mu=8.9e-4, rho_g=1.2, mu_g=1.8e-5, rho_s=2650.0,
-                mu_s=None, cs=0.173, a_plus=26.0, gravity=(0.0, 0.0, -9.81), wall_velocity=None,
+                mu_s=None, cs=0.173, a_plus=26.0, gravity=(0.0, 0.0, -9.81), pressure_gradient=(0.0, 0.0, 0.0),
+                wall_velocity=None,
                 inflow=None, inflow_fraction=None, dtype=None) -> Params:
     """Build and check Params for ``config``.
 
@@ -112,9 +119,13 @@ def make_params(config, *, dx, dt, rho=1000.0, mu=8.9e-4, rho_g=1.2, mu_g=1.8e-5
     g = np.asarray(gravity, float)
     if g.shape != (3,):
         raise ValueError(f"gravity = {gravity!r}: must be a 3-vector [m/s^2]")
+    gp = np.asarray(pressure_gradient, float)
+    if gp.shape != (3,):
+        raise ValueError(f"pressure_gradient = {pressure_gradient!r}: must be a 3-vector [Pa/m]")
     return Params(dx=f(dx), dt=f(dt), rho_l=f(rho), rho_g=f(rho_g), rho_s=f(rho_s), mu_l=f(mu),
                   mu_g=f(mu_g), mu_s=f(mu if mu_s is None else mu_s), cs=f(cs), a_plus=f(a_plus),
-                  gravity=f(g), wall_velocity=f(wv), inflow=flows, inflow_fraction=fractions)
+                  gravity=f(g), pressure_gradient=f(gp), wall_velocity=f(wv), inflow=flows,
+                  inflow_fraction=fractions)
 
 
 def gravity_for_slope(slope: float, g: float = 9.81):

@@ -1,4 +1,5 @@
 """Free surface: VOF transport (6) and the one-fluid water-air mixture (4)."""
+import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
@@ -115,3 +116,51 @@ def test_full_of_water_pays_nothing_for_vof():
     assert sj.init_state(full, p).f is None
     free = sj.Config((8, 8, 8), free_surface=True)
     assert not free.constant_density and isinstance(free.pressure_solver, sj.MGPCG)
+
+
+def _plane_fractions(shape, m, c0):
+    """Exact cell fractions of the half-space m . x <= c0 (x in cell units)."""
+    idx = np.stack(np.meshgrid(*[np.arange(n) for n in shape], indexing="ij"), axis=-1)
+    alpha = c0 - idx @ np.asarray(m, float)
+    return np.asarray(plane_volume(jnp.broadcast_to(jnp.asarray(m, float), shape + (3,)), jnp.asarray(alpha)))
+
+
+@pytest.mark.parametrize("m", [(0.25, 0.1, 1.0), (0.35, 0.0, 1.0), (1.0, 0.3, -0.2), (0.2, -1.0, 0.25)])
+def test_mixed_youngs_centred_normal_is_exact_for_planes(m):
+    """The centred-column estimate recovers a plane's normal to round-off where the plane
+    crosses the block's columns; Youngs' smoothed differences do not."""
+    from stonejax.fluid.vof import _interface_gradient, _pad_fraction
+
+    shape = (12, 12, 12)
+    kinds = (("free_slip",) * 2,) * 3
+    m = np.asarray(m) / np.linalg.norm(m)
+    f = _plane_fractions(shape, m, float(m @ np.full(3, 6.0)))
+    fp = _pad_fraction(jnp.asarray(f), kinds, {}, 2)
+    inner = tuple(slice(3, n - 3) for n in shape)
+    cut = (f[inner] > 1e-9) & (f[inner] < 1 - 1e-9)
+    errors = {}
+    for normal in ("youngs", "myc"):
+        g = np.stack([np.asarray(c)[1:-1, 1:-1, 1:-1][inner] for c in _interface_gradient(normal, fp, shape, kinds)], -1)
+        n = -g[cut] / np.linalg.norm(g[cut], axis=-1, keepdims=True)
+        errors[normal] = float(np.abs(n - m).max())
+    print(f"normal {np.round(m, 3)}: max error Youngs {errors['youngs']:.1e}, mixed {errors['myc']:.1e}")
+    assert errors["myc"] <= 1e-10 and errors["youngs"] > 1e-3
+
+
+def test_plic_translates_a_plane_exactly():
+    """Split PLIC transport of a plane by a uniform oblique velocity: with an exact normal
+    every sweep moves the exact plane, so the fractions stay exact (compared where the
+    walls' influence, at most 4 cells a step, has not reached)."""
+    n, steps, u = 64, 4, (0.3, 0.2)
+    m = np.array([0.3, 1.0, 0.0]) / np.hypot(0.3, 1.0)
+    shape = (n, n, 1)
+    kinds = (("free_slip",) * 2, ("free_slip",) * 2, ("periodic",) * 2)
+    c0 = float(m @ np.array([n / 2, n / 2, 0.0]))
+    f = jnp.asarray(_plane_fractions(shape, m, c0))
+    vel = (jnp.full((n + 1, n, 1), u[0]), jnp.full((n, n + 1, 1), u[1]), jnp.zeros(shape))
+    advect = jax.jit(sj.fluid.vof.advect_fraction, static_argnums=(0, 5))
+    for k in range(steps):
+        f = advect(sj.fluid.vof.PLIC(), f, vel, 1.0, 1.0, kinds, {}, k % 2 == 1)
+    exact = _plane_fractions(shape, m, c0 + steps * (m[0] * u[0] + m[1] * u[1]))
+    inner = (slice(18, n - 18), slice(18, n - 18))
+    assert float(np.abs(np.asarray(f)[inner] - exact[inner]).max()) <= 1e-9

@@ -2,7 +2,8 @@
 
     du/dt = -u . grad u + F - (1/rho) grad P + (1/rho) div(mu_eff (grad u + grad u^T)),
 
-with F the gravity vector and mu_eff = mu + rho nu_t, nu_t from (3). The explicit part H
+with F the gravity vector (plus -G/rho for an imposed mean pressure gradient G,
+``Params.pressure_gradient``) and mu_eff = mu + rho nu_t, nu_t from (3). The explicit part H
 (advection, viscosity, gravity) is advanced by the second-order Adams-Bashforth scheme,
 the old pressure gradient is added at the new time level (SMAC predictor):
 
@@ -45,7 +46,8 @@ def explicit_acceleration(config, params, u, rho, mu, rho_f):
             mu_eff = mu_eff + rho * nu_t
         visc = viscous_stress_divergence(padded, w, shapes, dx, pad_cells(mu_eff, kinds, 1), rho_f)
         nu_max = jnp.max(mu_eff / rho)
-    h = tuple(a + v + params.gravity[c] for c, (a, v) in enumerate(zip(adv, visc)))
+    h = tuple(a + v + params.gravity[c] - params.pressure_gradient[c] / rho_f[c]
+              for c, (a, v) in enumerate(zip(adv, visc)))
     return h, nu_max
 
 

@@ -21,8 +21,9 @@ Flux schemes (``Config.vof``):
                    acceptor's where the interface lies across the flow, limited by what the
                    donor holds. Piecewise constant: its gradient with respect to f is zero
                    almost everywhere except through the donor value.
-``PLIC``           geometric piecewise-linear interface (Youngs 1982 normal; plane-cube
-                   volumes of Scardovelli & Zaleski 2000), as Basilisk's vof.h: the sharpest.
+``PLIC``           geometric piecewise-linear interface (mixed Youngs-centred normal of
+                   Aulisa et al. 2007; plane-cube volumes of Scardovelli & Zaleski 2000),
+                   as Basilisk's vof.h: the sharpest.
                    Its flux is a smooth function of f and of the normal inside each region of
                    the plane-cube formula, so gradients flow; the plane constant comes from a
                    bisection whose derivative is supplied by the implicit function.
@@ -37,6 +38,8 @@ Flux schemes (``Config.vof``):
 from __future__ import annotations
 
 import abc
+import functools
+import itertools
 
 import equinox as eqx
 import jax
@@ -48,7 +51,12 @@ from .plic import plane_alpha, plane_volume
 
 
 class VOFScheme(eqx.Module):
-    """Liquid volume (in cell volumes) that leaves a donor cell through one face in a sweep."""
+    """Liquid volume (in cell volumes) that leaves a donor cell through one face in a sweep.
+    Subclasses name the interface normal they use, ``normal``: "youngs" or "myc"."""
+
+    def __check_init__(self):
+        if self.normal not in ("youngs", "myc"):
+            raise ValueError(f"{type(self).__name__}.normal = {self.normal!r}: must be 'youngs' or 'myc'")
 
     @abc.abstractmethod
     def flux(self, courant, upper, f_donor, f_acceptor, grad, d):
@@ -71,6 +79,8 @@ def _bounded(vol, courant, f_donor):
 class DonorAcceptor(VOFScheme):
     """Hirt & Nichols (1981) donor-acceptor flux."""
 
+    normal: str = eqx.field(default="youngs", static=True)
+
     def flux(self, courant, upper, f_donor, f_acceptor, grad, d):
         # interface across the flow (normal mostly along the sweep): the acceptor's value
         f_ad = jnp.where(_weight(grad, d) >= 0.5, f_acceptor, f_donor)
@@ -88,6 +98,7 @@ class THINC(VOFScheme):
 
     beta: float = 3.5
     eps: float = 1e-8
+    normal: str = eqx.field(default="youngs", static=True)
 
     def flux(self, courant, upper, f_donor, f_acceptor, grad, d):
         b = self.beta
@@ -108,11 +119,13 @@ class THINC(VOFScheme):
 
 
 class PLIC(VOFScheme):
-    """Geometric flux of the piecewise-linear interface: Youngs' normal, the plane through
+    """Geometric flux of the piecewise-linear interface: the interface normal (``normal``:
+    "myc", the mixed Youngs-centred estimate, or "youngs"), the plane through
     the donor holding its fraction (``plic.plane_alpha``), and the exact liquid volume in
     the swept part of the donor (``plic.plane_volume``)."""
 
     eps: float = 1e-10
+    normal: str = eqx.field(default="myc", static=True)
 
     def flux(self, courant, upper, f_donor, f_acceptor, grad, d):
         m = jnp.stack([-g for g in grad], axis=-1)  # points from liquid to gas
@@ -154,32 +167,99 @@ def _pad_fraction(f, kinds, inflow_fraction, width):
     return f
 
 
-def _youngs_component(fp, shape, a, kinds):
-    """d f / d x_a (times 2 dx) at the cells of ``shape`` padded by one layer, from f padded
-    by two."""
-    # central difference on a block one larger than ``out`` in the transverse directions
-    ext = tuple(n + 4 if b != a else n + 2 for b, n in enumerate(shape))
-    start = tuple(-2 if b != a else -1 for b in range(3))
-    cd = 0.5 * (window(fp, 2, offset(a, 1, start), ext) - window(fp, 2, offset(a, -1, start), ext))
-    for b in range(3):
-        if b == a:
+def _neighbours(fp, shape, kinds):
+    """The active axes and ``nb(o)``: f at offset ``o`` (one of -1, 0, 1 per axis) from each
+    cell of ``shape`` padded by one layer, read from f padded by two. Periodic axes of one
+    cell (the third axis of a 2-D run) are inactive: their offset is always 0."""
+    active = tuple(b for b in range(3) if not (kinds[b][0] == PERIODIC and shape[b] == 1))
+    ext = tuple(n + 2 for n in shape)
+    start = (-1, -1, -1)
+
+    def nb(o):
+        return window(fp, 2, tuple(s + k for s, k in zip(start, o)), ext)
+
+    return active, nb
+
+
+def _shift(o, axis, k):
+    return tuple(k if b == axis else v for b, v in enumerate(o))
+
+
+def _youngs(active, nb):
+    """Youngs (1982) gradient of f: central differences smoothed by (1, 2, 1) across."""
+    out = []
+    for a in range(3):
+        if a not in active:
+            out.append(None)
             continue
-        if kinds[b][0] == PERIODIC and shape[b] == 1:
-            cd = jax.lax.slice_in_dim(cd, 1, cd.shape[b] - 1, axis=b)
-            continue
-        n = cd.shape[b]
-        cd = 0.25 * (jax.lax.slice_in_dim(cd, 0, n - 2, axis=b) + 2 * jax.lax.slice_in_dim(cd, 1, n - 1, axis=b)
-                     + jax.lax.slice_in_dim(cd, 2, n, axis=b))
-    return cd
+        trans = [b for b in active if b != a]
+        g = 0.0
+        for offs in itertools.product((-1, 0, 1), repeat=len(trans)):
+            wgt = 1.0
+            o = (0, 0, 0)
+            for b, k in zip(trans, offs):
+                wgt *= 2.0 if k == 0 else 1.0
+                o = _shift(o, b, k)
+            g = g + wgt * (nb(_shift(o, a, 1)) - nb(_shift(o, a, -1)))
+        out.append(g / (2.0 * 4.0 ** len(trans)))
+    zero = jnp.zeros_like(next(g for g in out if g is not None))
+    return tuple(zero if g is None else g for g in out)
+
+
+def _column(nb, o, k):
+    """Sum of f over the three cells along k centred on offset o: a local height."""
+    return nb(_shift(o, k, -1)) + nb(o) + nb(_shift(o, k, 1))
+
+
+def _cross(nb, o, trans):
+    """Sum of f over offset o and its neighbours along the axes ``trans``."""
+    return nb(o) + sum(nb(_shift(o, t, j)) for t in trans for j in (-1, 1))
+
+
+def _mixed_youngs_centred(active, nb):
+    """Mixed Youngs-centred gradient of f (Aulisa, Manservisi, Scardovelli & Zaleski 2007).
+
+    For each active axis k the centred-column estimate sums f over the three cells of a
+    column along k (a local height function H) and takes grad f ~ (dH/dt, +-1) with
+    central dH/dt along the other axes and the sign of the difference of the cross-shaped
+    sums of f on the two sides along k: exact for planes that cross the 3^3 block's
+    columns. Of these the one with the largest normalised k component (the flattest in
+    its own frame) wins; Youngs' normal replaces it where Youngs' largest normalised
+    component is smaller (interfaces near a diagonal, where columns leave the block). The selection is piecewise: its
+    gradient with respect to f is that of the chosen estimate."""
+    youngs = _youngs(active, nb)
+    l1 = sum(jnp.abs(g) for g in youngs)
+    safe = jnp.where(l1 > 0, l1, 1.0)
+    y_top = functools.reduce(jnp.maximum, [jnp.abs(g) for g in youngs]) / safe
+    best, best_score = youngs, jnp.full_like(l1, -1.0)
+    zero = (0, 0, 0)
+    for k in active:
+        trans = [b for b in active if b != k]
+        comp = [None] * 3
+        for t in trans:
+            comp[t] = 0.5 * (_column(nb, _shift(zero, t, 1), k) - _column(nb, _shift(zero, t, -1), k))
+        comp[k] = jnp.where(_cross(nb, _shift(zero, k, -1), trans) > _cross(nb, _shift(zero, k, 1), trans), -1.0, 1.0)
+        score = 1.0 / (1.0 + sum(jnp.abs(comp[t]) for t in trans))
+        take = score > best_score
+        best = tuple(g if c is None else jnp.where(take, c, g) for g, c in zip(best, comp))
+        best_score = jnp.where(take, score, best_score)
+    use_youngs = y_top < best_score
+    return tuple(jnp.where(use_youngs, y, c) for y, c in zip(youngs, best))
+
+
+def _interface_gradient(normal, fp, shape, kinds):
+    """Gradient of f (pointing into the liquid) at the cells of ``shape`` padded by one
+    layer, from f padded by two; ``normal`` is "youngs" or "myc"."""
+    active, nb = _neighbours(fp, shape, kinds)
+    return _youngs(active, nb) if normal == "youngs" else _mixed_youngs_centred(active, nb)
 
 
 def _sweep(scheme, f, courant, dilatation, d, kinds, inflow_fraction, residual):
     """One directional sweep along axis d."""
     shape = f.shape
     fp = _pad_fraction(f, kinds, inflow_fraction, 2)
-    # interface normal at cell centres (Youngs 1982): central differences smoothed by
-    # (1, 2, 1)/4 across, on the field padded by one layer
-    grads = [_youngs_component(fp, shape, a, kinds) for a in range(3)]
+    # interface normal at cell centres, on the field padded by one layer
+    grads = _interface_gradient(scheme.normal, fp, shape, kinds)
     length = list(shape)
     if kinds[d][0] != PERIODIC:
         length[d] += 1

@@ -5,6 +5,8 @@ corners so that the discrete divergence is zero to round-off.
 """
 from __future__ import annotations
 
+import functools
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -33,18 +35,26 @@ def _faces_from_stream(psi_corners, h):
     return u, v
 
 
-def reversed_vortex(n, scheme, period=15.0, cfl=0.4, radius=0.2, centre=(-0.2, -0.236338)):
-    """Time-reversed single vortex on [-0.5, 0.5]^2: returns (f(0), f(T), steps)."""
+def reversed_vortex(n, scheme, period=15.0, cfl=0.5, radius=0.2, centre=(-0.2, -0.236338), max_dt=0.1):
+    """Time-reversed single vortex on [-0.5, 0.5]^2, set up as Basilisk's ``reversed.c``:
+    psi = -1.5 sin(2 pi t/T) sin((x + 1/2) pi) sin((y + 1/2) pi)/pi with u = -dpsi/dy,
+    v = dpsi/dx, and a step of ``cfl`` cells for the fastest face at the step's start
+    (at most ``max_dt``). Returns ((f(0), f(T)), steps)."""
     cfg = Config((n, n, 1), boundaries=(WALL, WALL, PERIODIC), vof=scheme, free_surface=True)
     h = 1.0 / n
     c = np.linspace(-0.5, 0.5, n + 1)
     xc, yc = np.meshgrid(c, c, indexing="ij")
-    u0, v0 = _faces_from_stream(-1.5 * np.sin((xc + 0.5) * np.pi) * np.sin((yc + 0.5) * np.pi) / np.pi, h)
+    u0, v0 = _faces_from_stream(1.5 * np.sin((xc + 0.5) * np.pi) * np.sin((yc + 0.5) * np.pi) / np.pi, h)
+    vmax = max(np.abs(u0).max(), np.abs(v0).max())
     f0 = cell_fractions(lambda x, y: (x - centre[0]) ** 2 + (y - centre[1]) ** 2 < radius**2, n, -0.5, 1.0)
-    steps = int(np.ceil(period / (cfl * h / 1.5)))
-    dt = period / steps
-    return _run(cfg, f0, lambda t: jnp.sin(2 * jnp.pi * t / period),
-                (u0, v0), h, dt, steps), steps
+    times = [0.0]
+    while times[-1] < period * (1 - 1e-12):
+        t = times[-1]
+        speed = vmax * abs(np.sin(2 * np.pi * t / period))
+        times.append(min(t + min(max_dt, cfl * h / max(speed, 1e-300)), period))
+    times = np.asarray(times)
+    factors = np.sin(2 * np.pi * times[:-1] / period)
+    return _run(cfg, f0, factors, np.diff(times), (u0, v0), h), len(times) - 1
 
 
 def zalesak(n, scheme, cfl=0.4):
@@ -64,21 +74,28 @@ def zalesak(n, scheme, cfl=0.4):
     f0 = cell_fractions(disk, n, 0.0, 1.0)
     vmax = 2 * np.pi * 0.5 * np.sqrt(2)
     steps = int(np.ceil(1.0 / (cfl * h / vmax)))
-    return _run(cfg, f0, lambda t: 1.0, (u0, v0), h, 1.0 / steps, steps), steps
+    return _run(cfg, f0, np.ones(steps), np.full(steps, 1.0 / steps), (u0, v0), h), steps
 
 
-def _run(cfg, f0, factor, uv, h, dt, steps):
+@functools.partial(jax.jit, static_argnames=("scheme", "kinds"))
+def advect_many(f, uv, factors, dts, h, scheme, kinds):
+    """Advect f with the face velocities ``factors[k] * uv`` over steps ``dts[k]`` (jitted;
+    compiled once per scheme, boundary kinds and array shapes)."""
+    w = jnp.zeros(f.shape, f.dtype)
+
+    def body(carry, x):
+        f, k = carry
+        s, dt = x
+        f = advect_fraction(scheme, f, (s * uv[0], s * uv[1], w), dt, h, kinds, {}, k % 2 == 1)
+        return (f, k + 1), None
+
+    return jax.lax.scan(body, (f, 0), (factors, dts))[0][0]
+
+
+def _run(cfg, f0, factors, dts, uv, h):
     dtype = jnp.result_type(float)
     f0 = jnp.asarray(f0, dtype)[:, :, None]
-    u0 = jnp.asarray(uv[0], dtype)[:, :, None]
-    v0 = jnp.asarray(uv[1], dtype)[:, :, None]
-    w0 = jnp.zeros(cfg.shape, dtype)
-
-    @jax.jit
-    def go(f):
-        def body(k, f):
-            s = factor((k + 0.5) * dt)
-            return advect_fraction(cfg.vof, f, (s * u0, s * v0, w0), dt, h, cfg.boundaries, {}, k % 2 == 1)
-        return jax.lax.fori_loop(0, steps, body, f)
-
-    return np.asarray(f0)[:, :, 0], np.asarray(go(f0))[:, :, 0]
+    uv = tuple(jnp.asarray(c, dtype)[:, :, None] for c in uv)
+    out = advect_many(f0, uv, jnp.asarray(factors, dtype), jnp.asarray(dts, dtype), jnp.asarray(h, dtype),
+                      cfg.vof, cfg.boundaries)
+    return np.asarray(f0)[:, :, 0], np.asarray(out)[:, :, 0]

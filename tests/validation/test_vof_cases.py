@@ -9,8 +9,6 @@ BASILISK_PLIC = {32: 0.0609, 64: 0.0117, 128: 0.00140}
 
 
 @pytest.mark.slow
-@pytest.mark.xfail(strict=True, reason="PLIC with Youngs' normal reaches L1 = 0.0044 at N = 128 against "
-                                       "the target 0.0030; a better normal is needed")
 def test_reversed_vortex_convergence():
     rows = {}
     for scheme in ("plic", "thinc", "donor_acceptor"):
