@@ -14,7 +14,7 @@ from stonejax import stones as st
 ZERO = jnp.zeros(3)
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def _blade():
     """The library blade at D = 0.1 m: an asymmetric stone (I1 < I2 < I3)."""
     c = st.make_clump(st.library(0.1)["blade"])
@@ -84,10 +84,13 @@ def test_free_fall_with_spin_is_an_exact_parabola():
         _, (x, v, w, L, _, _) = _run(body, inertia, mass, dt, gravity=g)
         t = dt * np.arange(1, N_STEPS + 1)[:, None]
         exact = x0 + v0 * t + 0.5 * np.asarray(g) * t * t
-        assert np.max(np.abs(np.asarray(x) - exact)) <= 1e-12 * np.max(np.abs(exact))
-        np.testing.assert_allclose(v, v0 + np.asarray(g) * t, rtol=0, atol=1e-12 * np.max(np.abs(v)))
+        # exact but for round-off, at most one unit of it per step (a first-order scheme
+        # would be off by g dt t / 2, about 1e-5 of the path here)
+        roundoff = N_STEPS * np.finfo(float).eps
+        assert np.max(np.abs(np.asarray(x) - exact)) <= roundoff * np.max(np.abs(exact))
+        np.testing.assert_allclose(v, v0 + np.asarray(g) * t, rtol=0, atol=roundoff * np.max(np.abs(v)))
         L0 = np.asarray(st.angular_momentum(body, inertia))
-        np.testing.assert_allclose(L, np.broadcast_to(L0, L.shape), rtol=0, atol=1e-12 * np.linalg.norm(L0))
+        np.testing.assert_allclose(L, np.broadcast_to(L0, L.shape), rtol=0, atol=roundoff * np.linalg.norm(L0))
         w_free = _run(body, inertia, mass, dt)[1][2]  # without gravity: the same spin, bit for bit
         np.testing.assert_array_equal(w, w_free)
         if w0[0] == w0[1] == 0.0:  # spin about a principal axis stays as it is
@@ -104,7 +107,7 @@ def test_torque_free_energy_and_angular_momentum_over_1e5_steps():
     final, (_, _, w, L, e, _) = _run(body, inertia, mass, 1e-4)
     e, l = np.asarray(e) / e0 - 1, np.linalg.norm(np.asarray(L), axis=1) / l0 - 1
     assert np.max(np.abs(e)) <= 1e-8  # the largest excursion over the run, not just the end
-    assert np.max(np.abs(l)) <= 1e-8
+    assert np.max(np.abs(l)) <= 1e-12  # rotations only: |L| is exact but for round-off
     assert abs(e[-1]) <= 1e-10  # no secular drift
     assert float(jnp.abs(jnp.linalg.norm(final.q) - 1)) < 1e-14
     w2 = np.asarray(w[:, 1])
@@ -249,7 +252,7 @@ def test_gradient_of_orientation_wrt_angular_velocity_matches_finite_differences
     def final_q(w0):
         b = st.Body(body.x, body.v, body.q, w0)
         step = lambda b, _: (st.step(b, ZERO, torque, inertia, mass, 1e-3, ZERO), None)
-        return jax.lax.scan(step, b, None, length=500)[0].q  # 0.5 s, about one flip
+        return jax.lax.scan(step, b, None, length=500)[0].q  # 0.5 s of motion
 
     w0 = jnp.array([2.0, 6.0, -1.5])
     jac = np.asarray(jax.jit(jax.jacrev(final_q))(w0))  # reverse mode, as a loss gradient
@@ -309,7 +312,8 @@ def test_batched_bodies_step_without_vmap():
                                                             1e-3, ZERO))
     out = step(bodies, jnp.ones((5, 3)) * 1e-3, lib.inertia, lib.mass)
     for k in range(5):
-        one = step(jax.tree_util.tree_map(lambda x: x[k], bodies), jnp.ones(3) * 1e-3, lib.inertia[k], lib.mass[k])
+        body = jax.tree_util.tree_map(lambda x, k=k: x[k], bodies)
+        one = step(body, jnp.ones(3) * 1e-3, lib.inertia[k], lib.mass[k])
         np.testing.assert_allclose(out.q[k], one.q, rtol=0, atol=1e-15)
         np.testing.assert_allclose(out.omega[k], one.omega, rtol=1e-14)
 

@@ -70,6 +70,16 @@ def test_volume_converges_with_order_at_least_one():
         assert err[-1, k] < err[0, k] / 30
 
 
+@pytest.mark.slow
+def test_volume_criterion_holds_for_every_count_from_the_default_to_256():
+    """The 0/1 indicator makes the error fluctuate with n: check every count, not one."""
+    shapes = [SPHERE] + [st.Shape([[0.0, 0.0, 0.0], [d, 0.0, 0.0]] @ _rotation(3).T, [r1, r2]) for r1, r2, d in LENSES]
+    exact = np.array([4.0 / 3.0 * np.pi * 0.7 ** 3] + [_lens_union_volume(*x) for x in LENSES])
+    worst = max(np.max(np.abs(np.asarray(st.pad_shapes(shapes, n=n).volume) / exact - 1))
+                for n in range(st.DEFAULT_SUBCELLS, 257))
+    assert worst <= 1.5e-3
+
+
 def test_single_sphere_centre_and_inertia():
     p = st.rigid_properties(SPHERE, rho_s=2650.0)
     np.testing.assert_allclose(p.centre, [0.1, 0.2, 0.3], rtol=0, atol=1e-12)  # symmetric lattice

@@ -49,11 +49,11 @@ import numpy as np
 RHO_S = 2650.0
 """Stone density of the paper's Table 1 [kg/m^3]."""
 
-DEFAULT_SUBCELLS = 64
-"""Sub-cells per axis of the bounding box. At 64 the volume of a sphere and of two
-overlapping spheres is within 0.1 % of the analytic value, and within 0.2 % for every count
-from 64 to 256 (the 0/1 indicator of a lattice makes the error fluctuate with n; the
-criterion is 0.3 %)."""
+DEFAULT_SUBCELLS = 96
+"""Sub-cells per axis of the bounding box. The 0/1 indicator on a lattice makes the error
+fluctuate with n; over every count from 96 to 256 the volume of a sphere and of two
+overlapping spheres stays within 0.12 % of the analytic value (0.03-0.05 % at 96 itself),
+against a criterion of 0.3 %; from 64 up the worst is 0.26 %."""
 
 ZINGG_LIMIT = 2.0 / 3.0
 
@@ -98,7 +98,8 @@ class Shape:
         bad = np.flatnonzero(~(np.isfinite(r) & (r > 0)))
         if bad.size:
             i = int(bad[0])
-            raise ValueError(f"Shape.radii[{i}] = {float(r[i])!r} in shape {self.name!r}: must be > 0 and finite [m]")
+            raise ValueError(f"Shape.radii[{i}] = {float(r[i])!r} in shape {self.name!r}: must be > 0 and "
+                             f"finite [m]")
         c.setflags(write=False)
         r.setflags(write=False)
         object.__setattr__(self, "centres", c)
@@ -108,7 +109,7 @@ class Shape:
     def n_spheres(self) -> int:
         return int(self.radii.shape[0])
 
-    def scaled(self, factor: float) -> "Shape":
+    def scaled(self, factor: float) -> Shape:
         """The shape with centres and radii multiplied by ``factor`` (> 0)."""
         if not (np.isfinite(factor) and factor > 0):
             raise ValueError(f"factor = {factor!r}: must be > 0 and finite")
@@ -317,7 +318,8 @@ def scale_to_diameter(shape: Shape, diameter: float, *, n: int = DEFAULT_SUBCELL
     shape's integrated volume (and hence its mass) is exactly pi D^3 / 6 to round-off; a
     single sphere is scaled analytically to radius D / 2.
     """
-    if not (isinstance(diameter, (int, float, np.floating, np.integer)) and np.isfinite(diameter) and diameter > 0):
+    number = isinstance(diameter, (int, float, np.floating, np.integer)) and not isinstance(diameter, bool)
+    if not (number and np.isfinite(diameter) and diameter > 0):
         raise ValueError(f"diameter = {diameter!r}: the nominal diameter must be > 0 and finite [m]")
     if shape.n_spheres == 1:
         return shape.scaled(0.5 * diameter / float(shape.radii[0]))
@@ -482,7 +484,7 @@ def pad_shapes(shapes, capacity: int | None = None, *, rho_s=RHO_S, n: int = DEF
         raise ValueError("shapes: empty sequence; pad_shapes needs at least one Shape")
     for s in shapes:
         if not isinstance(s, Shape):
-            raise ValueError(f"shapes: {s!r} is not a Shape (build one with Shape, from_spheres or from_axes)")
+            raise TypeError(f"shapes: {s!r} is not a Shape (build one with Shape, from_spheres or from_axes)")
     n = _check_subcells(n)
     _check_density(rho_s)
     capacity = max(s.n_spheres for s in shapes) if capacity is None else capacity
@@ -527,30 +529,36 @@ def plot_shapes(ax_or_fig=None, shapes: dict | None = None, *, resolution: int =
     sequence of 3-D axes, one per shape. Returns the figure.
     """
     import matplotlib.pyplot as plt
+    from matplotlib.ticker import MaxNLocator
 
     shapes = library() if shapes is None else shapes
     rows = {r["name"]: r for r in describe(shapes)}
     if ax_or_fig is None or hasattr(ax_or_fig, "add_subplot"):
-        fig = ax_or_fig or plt.figure(figsize=(3.2 * len(shapes), 3.8))
+        fig = ax_or_fig or plt.figure(figsize=(3.2 * len(shapes), 4.2))
         axes = [fig.add_subplot(1, len(shapes), i + 1, projection="3d") for i in range(len(shapes))]
     else:
         axes = list(ax_or_fig)
         fig = axes[0].figure
     u = np.linspace(0, 2 * np.pi, resolution)
     v = np.linspace(0, np.pi, resolution // 2 + 1)
-    ux, uy, uz = np.outer(np.cos(u), np.sin(v)), np.outer(np.sin(u), np.sin(v)), np.outer(np.ones_like(u), np.cos(v))
+    ux, uy = np.outer(np.cos(u), np.sin(v)), np.outer(np.sin(u), np.sin(v))
+    uz = np.outer(np.ones_like(u), np.cos(v))
     colours = plt.get_cmap("tab10")
+    lim = max(float(np.max(np.abs(s.centres) + s.radii[:, None])) for s in shapes.values())  # one scale
     for k, (ax, (name, s)) in enumerate(zip(axes, shapes.items())):
         for c, r in zip(s.centres, s.radii):
             ax.plot_surface(c[0] + r * ux, c[1] + r * uy, c[2] + r * uz, color=colours(k), alpha=0.55,
                             linewidth=0, shade=True)
-        lim = float(np.max(np.abs(s.centres) + s.radii[:, None]))
         ax.set_xlim(-lim, lim), ax.set_ylim(-lim, lim), ax.set_zlim(-lim, lim)
         ax.set_box_aspect((1, 1, 1))
-        ax.set_xlabel("x"), ax.set_ylabel("y"), ax.set_zlabel("z")
+        for axis in (ax.xaxis, ax.yaxis, ax.zaxis):
+            axis.set_major_locator(MaxNLocator(3, symmetric=True))
+        ax.tick_params(labelsize=6)
+        ax.set_xlabel("x [m]", fontsize=7), ax.set_ylabel("y [m]", fontsize=7), ax.set_zlabel("z [m]", fontsize=7)
         row = rows[name]
         m = row["moments"]
-        ax.set_title(f"{name} ({row['spheres']} spheres, {row['zingg']})\n"
+        count = f"{row['spheres']} sphere" + ("s" if row["spheres"] > 1 else "")
+        ax.set_title(f"{name} ({count}, {row['zingg']})\n"
                      f"a:b:c = 1:{row['abc'][1]:.2f}:{row['abc'][2]:.2f}\n"
                      f"V = {row['volume'] * 1e6:.1f} cm$^3$, D = {row['diameter'] * 100:.1f} cm\n"
                      f"I = {m[0] * 1e4:.2f}, {m[1] * 1e4:.2f}, {m[2] * 1e4:.2f} $10^{{-4}}$ kg m$^2$",
