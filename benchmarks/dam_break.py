@@ -19,6 +19,8 @@ jax.config.update("jax_enable_x64", True)
 
 import numpy as np  # noqa: E402
 
+from _common import device, figure, save  # noqa: E402
+
 from stonejax import scenes  # noqa: E402
 
 
@@ -44,12 +46,9 @@ def main():
                            max_rel_error_after_release=float(np.abs(err).max()), rel_error_first_point=first,
                            T=ts.tolist(), Z=zs.tolist())
         print(json.dumps({k: v for k, v in runs[cells].items() if k not in ("T", "Z")}), flush=True)
-    try:
-        import matplotlib
-        matplotlib.use("Agg")
-        import matplotlib.pyplot as plt
-        os.makedirs(args.out, exist_ok=True)
-        fig, ax = plt.subplots(figsize=(6, 4.5))
+    chart = figure()
+    if chart is not None:
+        fig, ax = chart
         ax.plot(data[:, 0], data[:, 1], "ko", label="Martin & Moyce (1952)")
         for cells, r in runs.items():
             ax.plot(np.array(r["T"]) + r["shift"], r["Z"], "-",
@@ -58,13 +57,8 @@ def main():
         ax.set_ylabel("Z = x/a")
         ax.set_xlim(0, 3.2)
         ax.set_title("Dam break, column height 2a (PLIC, free-slip tank)")
-        ax.legend()
-        fig.tight_layout()
-        fig.savefig(os.path.join(args.out, "dam_break.png"), dpi=120)
-    except ImportError:
-        print("matplotlib not installed: no chart (pip install '.[bench]')")
-    dev = jax.devices()[0]
-    print(json.dumps(dict(device=dict(kind=dev.device_kind, platform=dev.platform, cpu_count=os.cpu_count()),
+        save(fig, ax, args.out, "dam_break.png")
+    print(json.dumps(dict(device=device(),
                           runs={c: {k: v for k, v in r.items() if k not in ("T", "Z")} for c, r in runs.items()})))
 
 

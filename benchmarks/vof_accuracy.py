@@ -19,6 +19,8 @@ jax.config.update("jax_enable_x64", True)
 
 import numpy as np  # noqa: E402
 
+from _common import device, figure, save  # noqa: E402
+
 from stonejax.fluid.vof_cases import reversed_vortex  # noqa: E402
 
 BASILISK_PLIC = {32: 0.0609, 64: 0.0117, 128: 0.00140}
@@ -45,12 +47,9 @@ def main():
             print(json.dumps(dict(scheme=scheme, n=n, steps=steps, l1=l1[scheme][n], wall_s=run,
                                   compile_s=max(total - run, 0.0), cell_steps_per_s=n * n * steps / run,
                                   basilisk_plic=BASILISK_PLIC.get(n))), flush=True)
-    try:
-        import matplotlib
-        matplotlib.use("Agg")
-        import matplotlib.pyplot as plt
-        os.makedirs(args.out, exist_ok=True)
-        fig, ax = plt.subplots(figsize=(6, 4.5))
+    chart = figure()
+    if chart is not None:
+        fig, ax = chart
         for scheme, marker in zip(SCHEMES, "osd"):
             ax.loglog([wall[scheme][n] for n in ns], [l1[scheme][n] for n in ns], marker + "-", label=scheme)
             for n in ns:
@@ -62,13 +61,8 @@ def main():
         ax.set_xlabel("wall time [s] (%s)" % jax.devices()[0].platform)
         ax.set_ylabel("L1 error, mean |f(T) - f(0)|")
         ax.set_title("Reversed single vortex, T = 15")
-        ax.legend()
-        fig.tight_layout()
-        fig.savefig(os.path.join(args.out, "vof_accuracy.png"), dpi=120)
-    except ImportError:
-        print("matplotlib not installed: no chart (pip install '.[bench]')")
-    dev = jax.devices()[0]
-    print(json.dumps(dict(device=dict(kind=dev.device_kind, platform=dev.platform, cpu_count=os.cpu_count()),
+        save(fig, ax, args.out, "vof_accuracy.png")
+    print(json.dumps(dict(device=device(),
                           l1=l1, wall_s=wall, basilisk_plic=BASILISK_PLIC)))
 
 
