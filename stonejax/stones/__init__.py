@@ -1,5 +1,6 @@
 """Stones: rigid clumps of overlapping spheres (shapes and their rigid-body properties by
 sub-cell integration, ``shapes``) moving by (8) and (9) with quaternions (``rigid``)."""
+from .bed import Bed, probe_floor, resting_height, rough_bed
 from .rigid import (ORDER, Body, angular_momentum, drift, free_rotation, init_body, kick, kinetic_energy,
                     normalize_quaternion, point_velocity, quat_from_rotation_vector, quat_multiply,
                     quat_rotate, quat_rotate_inverse, rotation_matrix, sphere_positions, step)
@@ -15,4 +16,5 @@ __all__ = [
     "RHO_S", "Body", "init_body", "step", "kick", "drift", "free_rotation", "ORDER", "angular_momentum",
     "kinetic_energy", "sphere_positions", "point_velocity", "quat_multiply", "quat_rotate",
     "quat_rotate_inverse", "rotation_matrix", "quat_from_rotation_vector", "normalize_quaternion",
+    "Bed", "rough_bed", "probe_floor", "resting_height",
 ]
