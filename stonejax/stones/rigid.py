@@ -236,6 +236,13 @@ def drift(body: Body, inertia, h) -> Body:
     return Body(body.x + h * body.v, body.v, normalize_quaternion(q, body.q), omega)
 
 
+def drift_isotropic(body: Body, h) -> Body:
+    """``drift`` for a body with three equal principal moments (a single sphere): omega_r is
+    constant and the free rotation is the one exact turn q <- q exp(h omega_r / 2)."""
+    q = quat_multiply(body.q, quat_from_rotation_vector(h * body.omega))
+    return Body(body.x + h * body.v, body.v, normalize_quaternion(q, body.q), body.omega)
+
+
 def step(body: Body, force_world, torque_world, inertia_principal, mass, dt, gravity) -> Body:
     """One step of (8) and (9), kick(dt/2) . drift(dt) . kick(dt/2), second order.
 

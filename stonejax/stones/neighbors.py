@@ -1,0 +1,226 @@
+"""Neighbour search for the contacts of (12)-(15): a cell list and fixed-capacity neighbour
+lists with a skin, with the tangential-spring history carried across rebuilds.
+
+No equation of the paper lives here; this module decides which sphere pairs the contact laws
+of ``contact`` visit. The paper steps its DEM at 1e-6 s for thousands of stones; visiting all
+pairs is out of the question, and rebuilding the list each substep is wasteful.
+
+Cell list. Space is cut into cubic cells of side ``cell`` over a box [lo, hi] (``CellGrid``);
+a sphere outside the box is counted in the nearest boundary cell, which keeps the search
+exact (clamping moves no two points further apart in cell index), only slower there. Each
+cell holds at most ``capacity`` sphere ids (``cell_table``, built by one sort); more sets the
+overflow flag. The cell side must be at least the largest interaction distance
+r_i + r_j + skin, so every partner of a sphere lies in its own or one of the 26 adjacent cells.
+
+Neighbour lists. Sphere i keeps the ids of the spheres j of other stones with
+|x_i - x_j| < r_i + r_j + skin, at most ``max_neighbors`` of them, in a dense (N, K) array
+padded with the sentinel N. The list is full (j in i's row and i in j's): each pair is
+evaluated twice, but the force on a sphere is a sum along its row with no scatter, which is
+what vectorises on CPU and GPU, and the exact antisymmetry of ``contact.pair_force`` keeps
+momentum conserved to round-off. The list stays valid while no sphere has moved more than
+skin / 2 since it was built (two spheres approach by at most skin then); the DEM checks this
+every substep and rebuilds only then. More than K partners sets the overflow flag: the host
+reallocates with more capacity and reruns the chunk (``stones.dem.run``).
+
+History. The tangential spring xi of a contact lives in the slot (i, k) of its partner. On
+a rebuild a new slot takes the spring of the old slot of the same partner id (zero for a new
+partner), so the history survives any reordering.
+
+The bed. Bed spheres never move: their cell table is built once, when the scene is set up
+(``bed_table``), and a rebuild only searches it for the partners of the moving spheres.
+"""
+from __future__ import annotations
+
+import dataclasses
+import itertools
+import math
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+
+@dataclasses.dataclass(frozen=True)
+class CellGrid:
+    """Static cell grid over the box [lo, hi] [m] with cubic cells of side ``cell`` [m]."""
+
+    lo: tuple
+    cell: float
+    dims: tuple
+
+    @property
+    def n_cells(self) -> int:
+        return int(np.prod(self.dims))
+
+
+def cell_grid(lo, hi, cell) -> CellGrid:
+    """The cell grid covering [lo, hi] with cells of side at least ``cell`` [m]."""
+    lo = tuple(float(v) for v in lo)
+    hi = tuple(float(v) for v in hi)
+    if len(lo) != 3 or len(hi) != 3:
+        raise ValueError(f"cell grid box lo = {lo}, hi = {hi}: must be three coordinates each")
+    if not all(math.isfinite(a) and math.isfinite(b) and b > a for a, b in zip(lo, hi)):
+        raise ValueError(f"cell grid box lo = {lo}, hi = {hi}: need finite lo < hi on every axis")
+    if not (math.isfinite(float(cell)) and float(cell) > 0):
+        raise ValueError(f"cell = {cell!r}: the cell side must be > 0 m")
+    dims = tuple(max(1, int((b - a) // float(cell))) for a, b in zip(lo, hi))
+    side = max((b - a) / d for a, b, d in zip(lo, hi, dims))  # >= cell on every axis
+    return CellGrid(lo=lo, cell=float(side), dims=dims)
+
+
+def cell_ids(grid: CellGrid, x):
+    """(..., 3) integer cell coordinates of points, clamped into the grid."""
+    c = jnp.floor((x - jnp.asarray(grid.lo, x.dtype)) / grid.cell).astype(jnp.int32)
+    return jnp.clip(c, 0, jnp.asarray(grid.dims, jnp.int32) - 1)
+
+
+def _flat(grid: CellGrid, c):
+    _, ny, nz = grid.dims
+    return (c[..., 0] * ny + c[..., 1]) * nz + c[..., 2]
+
+
+def cell_table(grid: CellGrid, x, valid, capacity: int):
+    """Sphere ids per cell.
+
+    Args: x (N, 3) positions [m]; valid (N,) bool; capacity: ids kept per cell (static).
+    Returns (table, overflow): table (n_cells + 1, capacity) int32 of ids, padded with N (the
+    last row, for out-of-range neighbour cells, is all N); overflow: a cell held more than
+    ``capacity`` valid spheres.
+    """
+    n = x.shape[0]
+    n_cells = grid.n_cells
+    cid = jnp.where(valid, _flat(grid, cell_ids(grid, x)), n_cells)
+    order = jnp.argsort(cid, stable=True).astype(jnp.int32)
+    sorted_cid = cid[order]
+    cells = jnp.arange(n_cells + 1, dtype=cid.dtype)
+    start = jnp.searchsorted(sorted_cid, cells, side="left")
+    count = jnp.searchsorted(sorted_cid, cells, side="right") - start
+    count = count.at[n_cells].set(0)
+    slot = jnp.arange(capacity)
+    pos = jnp.minimum(start[:, None] + slot[None, :], n - 1)
+    table = jnp.where(slot[None, :] < count[:, None], order[pos], n).astype(jnp.int32)
+    return table, jnp.max(count) > capacity
+
+
+_OFFSETS = np.array(list(itertools.product((-1, 0, 1), repeat=3)), np.int32)
+
+
+def candidates(grid: CellGrid, table, x):
+    """(N, 27 capacity) ids in the 27 cells around each point (sentinel where empty)."""
+    c = cell_ids(grid, x)[:, None, :] + jnp.asarray(_OFFSETS)[None]
+    inside = jnp.all((c >= 0) & (c < jnp.asarray(grid.dims, jnp.int32)), axis=-1)
+    flat = jnp.where(inside, _flat(grid, c), grid.n_cells)
+    return table[flat].reshape(x.shape[0], -1)
+
+
+def _compact(cand, ok, k: int, sentinel: int):
+    """The first ``k`` accepted candidates of each row, in candidate order; overflow flag."""
+    order = jnp.argsort(jnp.logical_not(ok).astype(jnp.int8), axis=1, stable=True)[:, :k]
+    idx = jnp.take_along_axis(cand, order, axis=1)
+    keep = jnp.take_along_axis(ok, order, axis=1)
+    return jnp.where(keep, idx, sentinel).astype(jnp.int32), jnp.any(jnp.sum(ok, axis=1) > k)
+
+
+def carry_history(new_idx, old_idx, old_xi, sentinel: int):
+    """Tangential springs for the slots of ``new_idx``: the old slot's with the same partner,
+    zero for a new partner or an empty slot (exact: at most one old slot matches)."""
+    match = (new_idx[:, :, None] == old_idx[:, None, :]) & (new_idx[:, :, None] != sentinel)
+    return jnp.sum(jnp.where(match[..., None], old_xi[:, None, :, :], 0.0), axis=2)
+
+
+class BedTable(eqx.Module):
+    """The fixed spheres of a bed with their cell table (built once)."""
+
+    centres: jax.Array  # (M, 3) [m]
+    radii: jax.Array    # (M,) [m]
+    table: jax.Array    # (n_cells + 1, capacity) int32, sentinel M
+
+
+def bed_table(grid: CellGrid, centres, radii, capacity: int | None = None) -> BedTable:
+    """Set up the bed's cell table once (host). ``capacity`` defaults to the fullest cell."""
+    centres = jnp.asarray(centres)
+    radii = jnp.asarray(radii, centres.dtype)
+    if centres.ndim != 2 or centres.shape[1] != 3 or radii.shape != centres.shape[:1]:
+        raise ValueError(f"bed centres {centres.shape}, radii {radii.shape}: must be (M, 3) and (M,)")
+    valid = jnp.ones(radii.shape, bool)
+    if capacity is None:
+        cid = np.asarray(_flat(grid, cell_ids(grid, centres)))
+        capacity = int(np.bincount(cid, minlength=1).max())
+    table, overflow = cell_table(grid, centres, valid, capacity)
+    if bool(overflow):
+        raise ValueError(f"bed cell capacity = {capacity}: a cell holds more bed spheres; raise it")
+    return BedTable(centres=centres, radii=radii, table=table)
+
+
+class NeighborList(eqx.Module):
+    """Neighbour lists of the N moving spheres and the springs of their contacts.
+
+    Fields: idx (N, K) partner sphere ids (sentinel N); xi (N, K, 3) their springs [m];
+    bed_idx (N, Kb) bed sphere ids (sentinel M) and bed_xi (N, Kb, 3); wall_xi (N, W, 3) the
+    springs against the walls; x_build (N, 3) positions at the last build [m]; overflow (bool)
+    set when a capacity was too small at a build; builds (int32) the number of builds.
+    """
+
+    idx: jax.Array
+    xi: jax.Array
+    bed_idx: jax.Array
+    bed_xi: jax.Array
+    wall_xi: jax.Array
+    x_build: jax.Array
+    overflow: jax.Array
+    builds: jax.Array
+
+
+def empty_list(n: int, k: int, kb: int, n_walls: int, n_bed: int, dtype) -> NeighborList:
+    """A list with no partners (to be built before use)."""
+    return NeighborList(idx=jnp.full((n, k), n, jnp.int32), xi=jnp.zeros((n, k, 3), dtype),
+                        bed_idx=jnp.full((n, kb), n_bed, jnp.int32), bed_xi=jnp.zeros((n, kb, 3), dtype),
+                        wall_xi=jnp.zeros((n, n_walls, 3), dtype),
+                        x_build=jnp.full((n, 3), jnp.inf, dtype), overflow=jnp.asarray(False),
+                        builds=jnp.zeros((), jnp.int32))
+
+
+def build(grid: CellGrid, x, radii, stone, valid, skin, old: NeighborList, *, cell_capacity: int,
+          k: int | None = None, kb: int | None = None, bed: BedTable | None = None) -> NeighborList:
+    """Rebuild the lists at positions x (N, 3) [m], carrying the springs of ``old``.
+
+    ``stone`` (N,) is each sphere's stone id (pairs within one stone are never listed);
+    ``valid`` (N,) masks padding; ``k``, ``kb``: the capacities of the new lists (default:
+    those of ``old``; 0 skips that search).
+    """
+    n = x.shape[0]
+    k = old.idx.shape[1] if k is None else k
+    kb = old.bed_idx.shape[1] if kb is None else kb
+    overflow = jnp.asarray(False)
+    idx = jnp.full((n, k), n, jnp.int32)
+    if k > 0:
+        table, over_cells = cell_table(grid, x, valid, cell_capacity)
+        cand = candidates(grid, table, x)
+        cj = jnp.minimum(cand, n - 1)
+        d2 = jnp.sum((x[cj] - x[:, None, :]) ** 2, axis=-1)
+        reach = radii[:, None] + radii[cj] + skin
+        ok = (cand < n) & valid[:, None] & (stone[cj] != stone[:, None]) & (d2 < reach * reach)
+        idx, over_k = _compact(cand, ok, k, n)
+        overflow = over_cells | over_k
+    xi = carry_history(idx, old.idx, old.xi, n)
+    bed_idx, bed_xi = old.bed_idx, old.bed_xi
+    if bed is not None and kb > 0:
+        m = bed.radii.shape[0]
+        cand = candidates(grid, bed.table, x)
+        cj = jnp.minimum(cand, m - 1)
+        d2 = jnp.sum((bed.centres[cj] - x[:, None, :]) ** 2, axis=-1)
+        reach = radii[:, None] + bed.radii[cj] + skin
+        ok = (cand < m) & valid[:, None] & (d2 < reach * reach)
+        bed_idx, over_b = _compact(cand, ok, kb, m)
+        bed_xi = carry_history(bed_idx, old.bed_idx, old.bed_xi, m)
+        overflow = overflow | over_b
+    return NeighborList(idx=idx, xi=xi, bed_idx=bed_idx, bed_xi=bed_xi, wall_xi=old.wall_xi,
+                        x_build=jnp.where(valid[:, None], x, 0.0), overflow=old.overflow | overflow,
+                        builds=old.builds + 1)
+
+
+def needs_rebuild(nbr: NeighborList, x, valid, skin):
+    """True when a valid sphere has moved more than skin / 2 since the last build."""
+    d2 = jnp.sum((x - nbr.x_build) ** 2, axis=-1)
+    return jnp.any(valid & ~(d2 <= (0.5 * skin) ** 2))

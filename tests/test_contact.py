@@ -1,0 +1,230 @@
+"""Contact laws (13)-(15) and Hertz-Mindlin: binary impacts against their closed forms,
+energy and momentum of a gas of spheres and of colliding clumps, friction on an incline,
+gradients in h and E, and bad input."""
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from stonejax.stones import contact as ct
+from stonejax.stones import dem, rigid, shapes
+
+R = 0.05  # sphere radius [m]
+
+
+def _spheres(n, r=R, rho=2650.0):
+    return shapes.pad_shapes([shapes.from_spheres([((0, 0, 0), r)])] * n, rho_s=rho)
+
+
+def _pair(law, v0, *, h=0.11, mu=0.0, E=5.0e10, frac=0.02, e_n=100.0, gap=1e-6):
+    """Two equal spheres approaching head-on along x at relative speed v0."""
+    clumps = _spheres(2)
+    cfg = dem.DEMConfig(n_stones=2, capacity=1, lo=(-1, -1, -1), hi=(1, 1, 1), cell=0.12, skin=0.01, law=law,
+                        max_neighbors=2, dt_fraction=1.0, impact_speed=v0)
+    p = dem.DEMParams(contact=ct.contact_params(E=E, h=h, mu=mu, e_n=e_n), clumps=clumps, gravity=jnp.zeros(3))
+    body = rigid.init_body(np.array([[-R - gap, 0, 0], [R + gap, 0, 0]]),
+                           v=np.array([[v0 / 2, 0, 0], [-v0 / 2, 0, 0]]))
+    st = dem.init_state(cfg, p, body)
+    return cfg, p, st, float(st.dt_crit) * frac
+
+
+def _impact(cfg, p, st, dt, n_steps):
+    """Run n_steps substeps; return the gap history and the final relative velocity."""
+    adv = make_adv(cfg)
+
+    def body(s, _):
+        s = adv(s, p, dt)
+        return s, (s.body.x[1, 0] - s.body.x[0, 0] - 2 * R, s.body.v[1, 0] - s.body.v[0, 0])
+
+    s, (gap, vrel) = jax.lax.scan(body, st, None, length=n_steps)
+    return gap, vrel, s
+
+
+_ADV = {}
+
+
+def make_adv(cfg):
+    if cfg not in _ADV:
+        _ADV[cfg] = dem.make_dem_step(cfg)
+    return _ADV[cfg]
+
+
+_scan_impact = jax.jit(_impact, static_argnums=(0, 4))
+
+
+def _impact_jit(cfg, p, st, dt, n_steps):
+    gap, vrel, s = _scan_impact(cfg, p, st, dt, n_steps)
+    gap0 = float(st.body.x[1, 0] - st.body.x[0, 0] - 2 * R)
+    return np.concatenate([[gap0], np.asarray(gap)]), np.asarray(vrel), s
+
+
+def _contact_time(gap, dt):
+    """Duration of the overlap gap < 0, with the crossings interpolated linearly."""
+    neg = np.nonzero(gap < 0)[0]
+    i0, i1 = neg[0], neg[-1]
+    t0 = (i0 - 1) + gap[i0 - 1] / (gap[i0 - 1] - gap[i0])
+    t1 = i1 + gap[i1] / (gap[i1] - gap[i1 + 1])
+    return (t1 - t0) * dt
+
+
+@pytest.mark.parametrize("v0", [0.1, 1.0, 3.0])
+def test_linear_law_restitution_and_duration(v0):
+    cfg, p, st, dt = _pair("linear", v0)
+    gap, vrel, _ = _impact_jit(cfg, p, st, dt, 160)
+    m_eff = float(p.clumps.mass[0]) / 2
+    e_star = 5.0e10 / (2 * (1 - 0.33 ** 2))
+    k_n = ((16 / 9) * (R / 2) * e_star ** 2 * 100.0) ** (1 / 3)
+    assert gap[-1] > 0
+    assert vrel[-1] / v0 == pytest.approx(0.7063, rel=5e-3)
+    assert vrel[-1] / v0 == pytest.approx(float(ct.restitution(0.11)), rel=5e-3)
+    assert _contact_time(gap, dt) == pytest.approx(float(ct.linear_contact_time(k_n, m_eff, 0.11)), rel=1e-2)
+
+
+@pytest.mark.parametrize("v0", [0.3, 2.0])
+def test_hertz_duration_and_overlap(v0):
+    cfg, p, st, dt = _pair("hertz", v0, h=0.0)
+    gap, vrel, _ = _impact_jit(cfg, p, st, dt, 160)
+    m_eff = float(p.clumps.mass[0]) / 2
+    e_star = 5.0e10 / (2 * (1 - 0.33 ** 2))
+    assert _contact_time(gap, dt) == pytest.approx(float(ct.hertz_contact_time(R / 2, m_eff, e_star, v0)), rel=1e-2)
+    assert -gap.min() == pytest.approx(float(ct.hertz_max_overlap(R / 2, m_eff, e_star, v0)), rel=1e-2)
+    assert vrel[-1] / v0 == pytest.approx(1.0, abs=1e-4)
+
+
+@pytest.mark.parametrize("e", [0.3, 0.6, 0.9])
+def test_hertz_restitution_equals_input(e):
+    cfg, p, st, dt = _pair("hertz", 1.0, h=float(ct.h_from_restitution(e)))
+    gap, vrel, _ = _impact_jit(cfg, p, st, dt, 160)
+    assert gap[-1] > 0
+    assert vrel[-1] == pytest.approx(e, rel=1e-2)
+
+
+def test_h_is_the_damping_ratio_of_both_laws():
+    for e in (0.2, 0.7063, 0.95):
+        assert float(ct.restitution(ct.h_from_restitution(e))) == pytest.approx(e, rel=1e-12)
+    assert float(ct.restitution(0.11)) == pytest.approx(0.7063, abs=1e-4)
+
+
+def _all_close_momentum(p0, p1, scale):
+    return np.max(np.abs(np.asarray(p1) - np.asarray(p0))) <= 1e-13 * scale
+
+
+@pytest.mark.slow
+def test_gas_energy_conserved_over_1000_collisions():
+    """h = 0, mu = 0: a dilute gas of 27 spheres in a closed box without gravity. At the
+    instants when no contact is active the energy is all kinetic; over more than 1000
+    sphere-sphere collisions it stays within 1e-6 of its start. The step is 1/400 of the
+    critical one: a Hertz collision at 1/50 of it errs by up to 1e-5 of its energy, at the
+    contact onset where the force delta^(3/2) is not smooth, with a random sign."""
+    rng = np.random.default_rng(3)
+    n, r, L = 27, 0.01, 0.15
+    lo, hi = (0.0, 0.0, 0.0), (L, L, L)
+    g = (np.arange(3) + 0.5) * L / 3
+    x = np.stack(np.meshgrid(g, g, g, indexing="ij"), -1).reshape(-1, 3)
+    v = rng.normal(size=(n, 3))
+    v -= v.mean(0)
+    clumps = _spheres(n, r)
+    cfg = dem.DEMConfig(n_stones=n, capacity=1, lo=lo, hi=hi, cell=0.025, skin=0.004, law="hertz",
+                        walls=dem.box_walls(lo, hi, top=True), max_neighbors=8, cell_capacity=8, n_sub=800,
+                        impact_speed=5.0)
+    p = dem.DEMParams(contact=ct.contact_params(E=1e6, h=0.0, mu=0.0), clumps=clumps, gravity=jnp.zeros(3))
+    st = dem.init_state(cfg, p, rigid.init_body(x, v=v))
+    dt = cfg.n_sub * 0.0025 * float(st.dt_crit)
+    adv = dem.make_dem_step(cfg)
+    walls = np.array([w.normal for w in cfg.walls]), np.array([w.offset for w in cfg.walls])
+
+    @jax.jit
+    def run(s):
+        def body(carry, _):
+            s, before = carry
+            s = adv(s, p, dt)
+            d = jnp.linalg.norm(s.body.x[:, None] - s.body.x[None], axis=-1) + 10 * jnp.eye(n)
+            now = d < 2 * r
+            touching = jnp.sum(now) + jnp.sum(s.body.x @ walls[0].T - walls[1] < r)
+            energy = rigid.kinetic_energy(s.body, p.clumps.inertia, p.clumps.mass).sum()
+            return (s, now), (energy, touching, jnp.sum(now & ~before) // 2)
+        return jax.lax.scan(body, (s, jnp.zeros((n, n), bool)), None, length=2000)
+
+    (s, _), (energy, touching, onsets) = run(st)
+    assert int(s.errors) == 0
+    assert int(np.sum(onsets)) >= 1000
+    e0 = float(rigid.kinetic_energy(st.body, p.clumps.inertia, p.clumps.mass).sum())
+    free = np.asarray(energy)[np.asarray(touching) == 0]
+    print("collisions", int(np.sum(onsets)), "free instants", free.size, "max dev", np.max(np.abs(free - e0)) / e0,
+          "last", (free[-1] - e0) / e0)
+    assert free.size >= 10
+    assert np.max(np.abs(free - e0)) / e0 <= 1e-6
+
+
+def test_clump_collisions_conserve_momentum_to_round_off():
+    """Library clumps thrown at each other with spin, no gravity, no walls, h > 0 and
+    friction: linear and angular momentum of the stones are unchanged to round-off."""
+    lib = shapes.library(0.1)
+    names = ["compact", "disc", "blade", "rod", "compact", "disc"]
+    clumps = shapes.pad_shapes([lib[k] for k in names])
+    rng = np.random.default_rng(1)
+    x = np.array([[-0.12, 0, 0], [0.12, 0.01, 0], [0, 0.2, 0.02], [0.01, -0.2, 0], [0, 0, 0.2], [0.02, 0, -0.2]])
+    v = -x / np.linalg.norm(x, axis=1, keepdims=True) * 1.5
+    q = rng.normal(size=(6, 4))
+    omega = rng.normal(size=(6, 3)) * 20
+    n = len(names)
+    cfg = dem.DEMConfig(n_stones=n, capacity=clumps.capacity, lo=(-0.5, -0.5, -0.5), hi=(0.5, 0.5, 0.5), cell=0.1,
+                        skin=0.005, law="hertz", max_neighbors=16, cell_capacity=16, n_sub=100, impact_speed=5.0)
+    p = dem.DEMParams(contact=ct.contact_params(E=1e8, h=0.2, mu=0.4), clumps=clumps, gravity=jnp.zeros(3))
+    st = dem.init_state(cfg, p, rigid.init_body(x, v=v, q=q, omega=omega))
+    dt = cfg.n_sub * 0.02 * float(st.dt_crit)
+
+    def momenta(b):
+        lin = jnp.sum(clumps.mass[:, None] * b.v, axis=0)
+        ang = jnp.sum(jnp.cross(b.x, clumps.mass[:, None] * b.v) + rigid.angular_momentum(b, clumps.inertia), axis=0)
+        return lin, ang
+
+    s = dem._chunk(cfg, st, p, jnp.asarray(dt), 20)
+    assert int(s.errors) == 0
+    assert int(s.nbr.builds) > 1
+    touched = np.linalg.norm(np.asarray(s.body.v) - v, axis=1) > 0.1
+    assert touched.sum() >= 4                                   # the collisions happened
+    (l0, a0), (l1, a1) = momenta(st.body), momenta(s.body)
+    p_scale = float(jnp.sum(clumps.mass * jnp.linalg.norm(st.body.v, axis=1)))
+    assert np.max(np.abs(np.asarray(l1 - l0))) <= 1e-13 * p_scale
+    l_scale = p_scale * 0.3 + float(jnp.sum(jnp.linalg.norm(rigid.angular_momentum(st.body, clumps.inertia), axis=1)))
+    assert np.max(np.abs(np.asarray(a1 - a0))) <= 1e-12 * l_scale
+
+
+def _triangle(r=0.02):
+    """Three equal spheres in an equilateral triangle: a stone that cannot roll on a floor."""
+    a = 1.6 * r
+    pts = [(a * np.cos(t), a * np.sin(t), 0.0) for t in (0, 2 * np.pi / 3, 4 * np.pi / 3)]
+    return shapes.from_spheres([(p, r) for p in pts])
+
+
+@pytest.mark.parametrize("law", ["linear", "hertz"])
+def test_friction_on_incline_holds_below_and_slides_above(law):
+    """A clump on a floor tilted by theta (gravity tilted): at rest for tan(theta) < mu,
+    sliding with acceleration g (sin theta - mu cos theta) above."""
+    r, mu, g = 0.02, 0.5, 9.81
+    clumps = shapes.pad_shapes([_triangle(r)])
+    lo, hi = (-1.0, -1.0, -0.1), (1.0, 1.0, 0.5)
+    cfg = dem.DEMConfig(n_stones=1, capacity=3, lo=lo, hi=hi, cell=0.1, skin=0.005, law=law,
+                        walls=(dem.Wall((0, 0, 1), 0.0),), n_sub=50)
+    results = {}
+    for tan in (0.4, 0.6):
+        th = np.arctan(tan)
+        grav = jnp.asarray([g * np.sin(th), 0.0, -g * np.cos(th)])
+        p = dem.DEMParams(contact=ct.contact_params(E=1e8, h=0.5, mu=mu, e_n=10.0), clumps=clumps, gravity=grav)
+        m = float(clumps.mass[0])
+        body = rigid.init_body(np.array([[0.0, 0.0, r]]))
+        st = dem.init_state(cfg, p, body)
+        dt = cfg.n_sub * 0.05 * float(st.dt_crit)
+        # settle 0.1 s, then measure over 0.2 s
+        n1, n2 = int(0.1 / dt), int(0.2 / dt)
+        s1 = dem._chunk(cfg, st, p, jnp.asarray(dt), n1)
+        s2 = dem._chunk(cfg, s1, p, jnp.asarray(dt), n2)
+        assert int(s2.errors) == 0
+        T = n2 * dt
+        results[tan] = (float(s2.body.x[0, 0] - s1.body.x[0, 0]), float(s1.body.v[0, 0]), T, th)
+    d, _, T, th = results[0.4]
+    assert abs(d) < 1e-5                        # held by the tangential springs (elastic creep only)
+    d, v1, T, th = results[0.6]
+    a = g * (np.sin(th) - mu * np.cos(th))
+    assert d == pytest.approx(v1 * T + 0.5 * a * T * T, rel=2e-2)

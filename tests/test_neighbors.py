@@ -1,0 +1,179 @@
+"""Neighbour lists of the DEM: forces equal an all-pairs sum, overflow detected and
+recovered with identical results, tangential springs carried across rebuilds, the bed's
+cell table built once."""
+import dataclasses
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from stonejax import errors
+from stonejax.stones import contact as ct
+from stonejax.stones import dem, neighbors, rigid, shapes
+from stonejax.stones.bed import rough_bed
+
+
+def _random_clumps(n, diameter=0.05, box=0.4, seed=0):
+    lib = shapes.library(diameter)
+    names = sorted(lib)
+    rng = np.random.default_rng(seed)
+    clumps = shapes.pad_shapes([lib[names[i % len(names)]] for i in range(n)])
+    x = rng.uniform(0.05, box - 0.05, size=(n, 3))
+    q = rng.normal(size=(n, 4))
+    body = rigid.init_body(x, v=rng.normal(size=(n, 3)), q=q, omega=rng.normal(size=(n, 3)) * 10)
+    return clumps, body
+
+
+def _config(clumps, n, box=0.4, k=24, cells=16, **kw):
+    r_max = float(jnp.max(clumps.radii))
+    return dem.DEMConfig(n_stones=n, capacity=clumps.capacity, lo=(0, 0, 0), hi=(box, box, box),
+                         cell=2 * r_max + 0.004, skin=0.004, max_neighbors=k, cell_capacity=cells, **kw)
+
+
+def _all_pairs(law, mat, sp):
+    """Brute-force sum over every pair of spheres of different stones (no list)."""
+    n = sp.x.shape[0]
+
+    def row(i):
+        d = sp.x - sp.x[i]
+        d2 = jnp.sum(d * d, -1)
+        good = sp.valid & sp.valid[i] & (sp.stone != sp.stone[i]) & (d2 > 0)
+        dist = jnp.sqrt(jnp.where(good, d2, 1.0))
+        nrm = d / dist[:, None]
+        delta = sp.r[i] + sp.r - dist
+        a_i, a_j = sp.r[i] - 0.5 * delta, sp.r - 0.5 * delta
+        vi = sp.v[i] + jnp.cross(sp.w[i], a_i[:, None] * nrm)
+        vj = sp.v + jnp.cross(sp.w, -a_j[:, None] * nrm)
+        f, _ = ct.pair_force(law, mat, delta, nrm, vi - vj, jnp.zeros((n, 3)), sp.r[i] * sp.r / (sp.r[i] + sp.r),
+                             sp.m[i] * sp.m / (sp.m[i] + sp.m), 0.0, good & (delta > 0))
+        return jnp.sum(f, 0), jnp.sum(jnp.cross(a_i[:, None] * nrm, f), 0)
+
+    return jax.lax.map(row, jnp.arange(n))
+
+
+def test_list_forces_equal_all_pairs_for_500_clumps():
+    n = 500
+    clumps, body = _random_clumps(n)
+    p = dem.DEMParams(contact=ct.contact_params(E=1e7, h=0.3, mu=0.4), clumps=clumps, gravity=jnp.zeros(3))
+    cfg = dem.fit_config(_config(clumps, n), p, body)
+    st = dem.init_state(cfg, p, body, check_overlap=False)
+    sp = dem.spheres_of(body, clumps)
+    f, t, _ = jax.jit(dem.sphere_forces, static_argnums=0)(cfg, p, sp, st.nbr, 0.0)
+    f_ref, t_ref = jax.jit(_all_pairs, static_argnums=0)(cfg.law, ct.stone_material(p.contact), sp)
+    contacts = int(np.sum(np.linalg.norm(np.asarray(f_ref), axis=1) > 0))
+    assert contacts > 300                                   # a dense enough scene to mean something
+    scale = float(jnp.max(jnp.linalg.norm(f_ref, axis=1)))
+    np.testing.assert_allclose(np.asarray(f), np.asarray(f_ref), rtol=0, atol=1e-12 * scale)
+    np.testing.assert_allclose(np.asarray(t), np.asarray(t_ref), rtol=0, atol=1e-12 * scale * 0.05)
+
+
+def test_overflow_detected_and_recovered_identically():
+    """A gas of 343 spheres whose lists have room for two partners: collisions overflow them,
+    the bit is set, the host grows the capacity and reruns the chunk; the result equals,
+    bit for bit, the run started with the grown capacity."""
+    n, r, box = 343, 0.01, 0.2
+    g = (np.arange(7) + 0.5) * box / 7
+    x = np.stack(np.meshgrid(g, g, g, indexing="ij"), -1).reshape(-1, 3)
+    rng = np.random.default_rng(5)
+    body = rigid.init_body(x, v=rng.normal(size=(n, 3)))
+    clumps = shapes.pad_shapes([shapes.from_spheres([((0, 0, 0), r)])] * n)
+    p = dem.DEMParams(contact=ct.contact_params(E=1e6, h=0.2, mu=0.3), clumps=clumps, gravity=jnp.zeros(3))
+    small = dem.DEMConfig(n_stones=n, capacity=1, lo=(0, 0, 0), hi=(box, box, box), cell=0.025, skin=0.004,
+                          walls=dem.box_walls((0, 0, 0), (box, box, box), top=True), max_neighbors=2,
+                          cell_capacity=4, n_sub=20)
+    st = dem.init_state(small, p, body)
+    dt = small.n_sub * 0.05 * float(st.dt_crit)
+    raw = dem._chunk(small, st, p, jnp.asarray(dt), 40)
+    assert int(raw.errors) & errors.NEIGHBOR_OVERFLOW
+    cfg, s = dem.run(small, st, p, dt, 40, chunk=40)
+    assert cfg.max_neighbors > small.max_neighbors
+    assert int(s.errors) == 0
+    st_big = dem.init_state(cfg, p, body)
+    s_big = dem._chunk(cfg, st_big, p, jnp.asarray(dt), 40)
+    for a, b in zip(jax.tree_util.tree_leaves(s.body), jax.tree_util.tree_leaves(s_big.body)):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+
+
+def test_springs_survive_rebuilds():
+    """A sliding, rolling stone on a bed: the run that rebuilds its lists every few substeps
+    (small skin) equals the one that never needs to (large skin) to round-off, and a rebuild
+    carries each spring to its partner's new slot."""
+    bed = rough_bed(0.6, 0.3, radius=(0.01, 0.014), top_range=0.005, z_top=0.0, seed=4)
+    lib = shapes.library(0.06)
+    clumps = shapes.pad_shapes([lib["blade"]])
+    body = rigid.init_body(np.array([[0.1, 0.15, 0.045]]), v=np.array([[1.0, 0.2, -0.3]]),
+                           omega=np.array([[0.0, 5.0, 0.0]]))
+    out = {}
+    for skin in (0.0005, 0.03):
+        r_max = float(max(jnp.max(clumps.radii), bed.radii.max()))
+        cfg = dem.DEMConfig(n_stones=1, capacity=clumps.capacity, lo=(0, 0, -0.05), hi=(0.6, 0.3, 0.2),
+                            cell=2 * r_max + skin, skin=skin, bed_neighbors=24, cell_capacity=8, n_sub=40)
+        table = neighbors.bed_table(cfg.grid, *bed.as_jax())
+        p = dem.DEMParams(contact=ct.contact_params(E=1e7, h=0.3, mu=0.4), clumps=clumps,
+                          gravity=jnp.asarray([0.0, 0.0, -9.81]), bed=table)
+        st = dem.init_state(cfg, p, body)
+        dt = cfg.n_sub * 0.05 * float(st.dt_crit)
+        s = dem._chunk(cfg, st, p, jnp.asarray(dt), 50)
+        assert int(s.errors) == 0
+        out[skin] = s
+    few, many = out[0.03], out[0.0005]
+    assert int(many.nbr.builds) > 10 * int(few.nbr.builds)
+    assert float(jnp.max(jnp.linalg.norm(few.nbr.bed_xi, axis=-1))) > 0      # springs were stretched
+    np.testing.assert_allclose(np.asarray(many.body.x), np.asarray(few.body.x), rtol=0, atol=1e-10)
+    np.testing.assert_allclose(np.asarray(many.body.v), np.asarray(few.body.v), rtol=0, atol=1e-8)
+
+
+def test_carry_history_matches_partner_ids():
+    old_idx = jnp.asarray([[3, 5, 9, 9], [0, 9, 9, 9]])
+    old_xi = jnp.arange(24.0).reshape(2, 4, 3)
+    new_idx = jnp.asarray([[5, 7, 3, 9], [9, 9, 9, 9]])
+    xi = np.asarray(neighbors.carry_history(new_idx, old_idx, old_xi, 9))
+    np.testing.assert_array_equal(xi[0, 0], old_xi[0, 1])
+    np.testing.assert_array_equal(xi[0, 1], 0.0)
+    np.testing.assert_array_equal(xi[0, 2], old_xi[0, 0])
+    np.testing.assert_array_equal(xi[1], 0.0)
+
+
+def test_bed_table_built_once_not_per_step():
+    """The bed's cell table is data set up on the host; the compiled substep never sorts it."""
+    bed = rough_bed(0.3, 0.3, radius=0.01, seed=1)
+    clumps = shapes.pad_shapes([shapes.library(0.04)["compact"]])
+    cfg = dem.DEMConfig(n_stones=1, capacity=clumps.capacity, lo=(0, 0, -0.05), hi=(0.3, 0.3, 0.2), cell=0.05,
+                        skin=0.004, bed_neighbors=16, n_sub=1)
+    table = neighbors.bed_table(cfg.grid, *bed.as_jax())
+    p = dem.DEMParams(contact=ct.contact_params(E=1e7), clumps=clumps, gravity=jnp.zeros(3), bed=table)
+    st = dem.init_state(cfg, p, rigid.init_body(np.array([[0.15, 0.15, 0.05]])))
+    jaxpr = jax.make_jaxpr(dem.make_dem_step(cfg))(st, p, 1e-5)
+    sorts = []
+
+    def walk(jp):
+        for eqn in jp.eqns:
+            if eqn.primitive.name == "sort":
+                sorts.append(eqn.invars[0].aval.shape)
+            for sub in jax.core.subjaxprs(eqn) if hasattr(jax.core, "subjaxprs") else ():
+                walk(sub)
+            for v in eqn.params.values():
+                for j in (v if isinstance(v, (tuple, list)) else (v,)):
+                    if hasattr(j, "jaxpr") and hasattr(j.jaxpr, "eqns"):
+                        walk(j.jaxpr)
+                    elif hasattr(j, "eqns"):
+                        walk(j)
+
+    walk(jaxpr.jaxpr)
+    # the only sort is the compaction of each moving sphere's bed partners (rows of 27 cells);
+    # nothing sorts the bed's own spheres
+    assert sorts and all(len(shp) == 2 and shp[0] == cfg.n_spheres for shp in sorts)
+    assert bed.n_spheres not in {d for shp in sorts for d in shp}
+    cfg2 = dataclasses.replace(cfg, n_stones=2)
+    assert cfg2.pairs and not cfg.pairs
+
+
+def test_cell_table_overflow_flag():
+    grid = neighbors.cell_grid((0, 0, 0), (1, 1, 1), 0.5)
+    x = jnp.asarray([[0.1, 0.1, 0.1]] * 3 + [[0.9, 0.9, 0.9]])
+    table, over = neighbors.cell_table(grid, x, jnp.ones(4, bool), 2)
+    assert bool(over)
+    table, over = neighbors.cell_table(grid, x, jnp.ones(4, bool), 3)
+    assert not bool(over)
+    assert sorted(np.asarray(table[0]).tolist()) == [0, 1, 2]
