@@ -228,3 +228,159 @@ def test_friction_on_incline_holds_below_and_slides_above(law):
     d, v1, T, th = results[0.6]
     a = g * (np.sin(th) - mu * np.cos(th))
     assert d == pytest.approx(v1 * T + 0.5 * a * T * T, rel=2e-2)
+
+
+def _drop(law, n_steps=300):
+    """A library stone dropped on the floor; returns f(h, E, x0, v0) -> final velocity."""
+    clumps = shapes.pad_shapes([shapes.library(0.05)["compact"]])
+    cfg = dem.DEMConfig(n_stones=1, capacity=clumps.capacity, lo=(-1, -1, -1), hi=(1, 1, 1), cell=0.2, skin=0.01,
+                        law=law, walls=(dem.Wall((0, 0, 1), 0.0),), n_sub=1, dt_fraction=1.0, impact_speed=2.0)
+    adv = dem.make_dem_step(cfg)
+    base = ct.contact_params(E=1e7, h=0.2, mu=0.3)
+    p0 = dem.DEMParams(contact=base, clumps=clumps, gravity=jnp.asarray([0.0, 0.0, -9.81]))
+    st0 = dem.init_state(cfg, p0, rigid.init_body(np.array([[0.0, 0.0, 0.1]])))
+    dt = 0.03 * float(st0.dt_crit)
+
+    def final_velocity(h, E, x0, v0, q0):
+        c = ct.ContactParams(E=E, nu=base.nu, h=h, mu=base.mu, e_n=base.e_n, E_wall=E, nu_wall=base.nu_wall,
+                             mu_wall=base.mu_wall)
+        p = dem.DEMParams(contact=c, clumps=clumps, gravity=p0.gravity)
+        body = rigid.Body(x=x0[None], v=v0[None], q=q0[None], omega=jnp.zeros((1, 3)))
+        st = dem.DEMState(body=body, force=jnp.zeros((1, 3)), torque=jnp.zeros((1, 3)), nbr=st0.nbr, t=st0.t,
+                          step=st0.step, errors=st0.errors, error_step=st0.error_step, dt_crit=st0.dt_crit)
+        st = jax.lax.scan(lambda s, _: (adv(s, p, dt), None), st, None, length=n_steps)[0]
+        return st.body.v[0], st.errors
+
+    lowest = float(jnp.max(jnp.where(clumps.mask, clumps.radii + jnp.linalg.norm(clumps.centres, axis=-1), 0)))
+    return final_velocity, dt, lowest
+
+
+@pytest.mark.parametrize("law", ["linear", "hertz"])
+def test_rebound_gradients_in_h_and_E_equal_finite_differences(law):
+    f, dt, reach = _drop(law, n_steps=400)
+    x0 = jnp.asarray([0.0, 0.0, reach + 0.4 * 1.5 * 200 * dt])
+    v0 = jnp.asarray([0.3, 0.0, -1.5])
+    q0 = jnp.asarray([0.9, 0.1, 0.3, 0.2]) / jnp.linalg.norm(jnp.asarray([0.9, 0.1, 0.3, 0.2]))
+
+    def vz(h, E):
+        v, err = f(h, E, x0, v0, q0)
+        return v[2]
+
+    g = jax.jit(jax.grad(vz, argnums=(0, 1)))
+    h, E = 0.2, 1e7
+    assert float(jax.jit(vz)(h, E)) > 0.1                            # it bounced
+    gh, gE = (float(a) for a in g(h, E))
+    ev = jax.jit(vz)
+    fd_h = (float(ev(h + 1e-6, E)) - float(ev(h - 1e-6, E))) / 2e-6
+    fd_E = (float(ev(h, E * (1 + 1e-6))) - float(ev(h, E * (1 - 1e-6)))) / (2e-6 * E)
+    assert gh == pytest.approx(fd_h, rel=1e-5)
+    assert gE == pytest.approx(fd_E, rel=1e-5)
+
+
+def test_no_nan_gradients_over_1000_random_impacts():
+    """Positions, orientations and speeds from a seed, some starting exactly at contact."""
+    f, dt, reach = _drop("hertz", n_steps=200)
+    rng = np.random.default_rng(11)
+    n = 1000
+    q = rng.normal(size=(n, 4))
+    q /= np.linalg.norm(q, axis=1, keepdims=True)
+    v = np.c_[rng.normal(size=(n, 2)), -rng.uniform(0.1, 3.0, n)]
+    z = reach + rng.uniform(-0.002, 0.01, n)
+    x = np.c_[np.zeros((n, 2)), z]
+    loss = lambda h, E, x0, v0, q0: jnp.sum(f(h, E, x0, v0, q0)[0] ** 2)
+    grads = jax.jit(jax.vmap(jax.grad(loss, argnums=(0, 1, 2, 3)), in_axes=(None, None, 0, 0, 0)))
+    gh, gE, gx, gv = grads(0.2, 1e7, jnp.asarray(x), jnp.asarray(v), jnp.asarray(q))
+    for a in (gh, gE, gx, gv):
+        assert np.all(np.isfinite(np.asarray(a)))
+    assert np.count_nonzero(np.asarray(gh)) > 0.5 * n               # most impacts touched the floor
+
+
+def test_bad_contact_input_is_refused():
+    for kw, field in ((dict(h=1.0), "h"), (dict(h=-0.1), "h"), (dict(E=0.0), "E"), (dict(nu=0.5), "nu"),
+                      (dict(nu=-1.0), "nu"), (dict(mu=-0.1), "mu"), (dict(e_n=0.0), "e_n"),
+                      (dict(E_wall=-1.0), "E_wall")):
+        with pytest.raises(ValueError, match=f"ContactParams.{field} = "):
+            ct.contact_params(**kw)
+    with pytest.raises(ValueError, match="contact law"):
+        dem.DEMConfig(n_stones=1, capacity=1, lo=(0, 0, 0), hi=(1, 1, 1), cell=0.5, skin=0.01, law="hooke")
+    with pytest.raises(ValueError, match="DEMConfig.n_sub"):
+        dem.DEMConfig(n_stones=1, capacity=1, lo=(0, 0, 0), hi=(1, 1, 1), cell=0.5, skin=0.01, n_sub=0)
+
+
+def test_dem_step_above_critical_is_refused_and_flagged():
+    cfg, p, st, dt = _pair("hertz", 1.0)
+    crit = float(dem.critical_time_step(cfg, p))
+    cfg = dem.DEMConfig(**{**{f: getattr(cfg, f) for f in ("n_stones", "capacity", "lo", "hi", "cell", "skin",
+                                                                "law", "max_neighbors")}, "dt_fraction": 0.1})
+    with pytest.raises(ValueError, match=r"DEM substep dt / n_sub = .* above DEMConfig.dt_fraction"):
+        dem.run(cfg, st, p, 0.2 * crit, 1)
+    from stonejax import errors
+    s = jax.jit(dem.make_dem_step(cfg))(st, p, 0.2 * crit)
+    assert int(s.errors) & errors.DEM_DT
+    assert dem.substeps_for(cfg, p, 0.2 * crit) == 2
+
+
+def test_overlapping_stones_at_start_are_refused():
+    clumps = _spheres(2)
+    cfg = dem.DEMConfig(n_stones=2, capacity=1, lo=(-1, -1, -1), hi=(1, 1, 1), cell=0.12, skin=0.01, max_neighbors=2)
+    p = dem.DEMParams(contact=ct.contact_params(), clumps=clumps, gravity=jnp.zeros(3))
+    body = rigid.init_body(np.array([[0.0, 0, 0], [2 * R - 0.003, 0, 0]]))
+    with pytest.raises(ValueError, match=r"stones 0 and 1 overlap at the start by 0.003"):
+        dem.init_state(cfg, p, body)
+
+
+def test_jit_equals_eager_and_vmap_over_h_equals_loop():
+    cfg, p, st, dt = _pair("linear", 1.0)
+    adv = dem.make_dem_step(cfg)
+    eager = adv(st, p, dt)
+    jitted = jax.jit(adv)(st, p, dt)
+    np.testing.assert_allclose(np.asarray(eager.body.v), np.asarray(jitted.body.v), rtol=1e-13, atol=1e-15)
+    hs = jnp.asarray([0.0, 0.1, 0.3])
+
+    def final(h):
+        c = ct.ContactParams(**{**{k: getattr(p.contact, k) for k in ("E", "nu", "mu", "e_n", "E_wall", "nu_wall",
+                                                                        "mu_wall")}, "h": h})
+        q = dem.DEMParams(contact=c, clumps=p.clumps, gravity=p.gravity)
+        return jax.lax.scan(lambda s, _: (adv(s, q, dt), None), st, None, length=120)[0].body.v[1, 0]
+
+    batched = jax.jit(jax.vmap(final))(hs)
+    looped = [float(jax.jit(final)(h)) for h in hs]
+    np.testing.assert_allclose(np.asarray(batched), looped, rtol=1e-12)
+    assert looped[0] > looped[1] > looped[2]
+
+
+# LIGGGHTS 3.8.0 (pair gran hertz tangential history, dt = t_c / 200) on the same case, from
+# benchmarks/_liggghts_impact.py: e_t at the measured angles of Kharaz et al.
+_LIGGGHTS_ET = {2.0275: 0.9835, 3.9282: 0.9837, 9.6304: 0.7047, 20.0845: 0.6197, 30.2218: 0.6873,
+                39.3031: 0.7775, 49.5459: 0.8447, 59.8416: 0.8941}
+
+
+@pytest.fixture(scope="module")
+def kharaz_hertz():
+    from stonejax.stones import impacts
+    angles, measured = impacts.kharaz_data()["e_t"]
+    return angles, measured, impacts.oblique_wall_impact(angles, law="hertz")
+
+
+def test_oblique_impact_hertz_mindlin_equals_liggghts(kharaz_hertz):
+    angles, _, sim = kharaz_hertz
+    peer = np.array([_LIGGGHTS_ET[a] for a in angles])
+    np.testing.assert_allclose(sim["e_t"], peer, atol=3e-3)
+    np.testing.assert_allclose(sim["e_n"], 0.98, rtol=1e-3)
+
+
+def test_oblique_impact_hertz_mindlin_against_kharaz_above_5_degrees(kharaz_hertz):
+    angles, measured, sim = kharaz_hertz
+    big = angles > 5
+    assert np.all(np.abs(sim["e_t"][big] - measured[big]) <= 0.1)
+    # the sliding branch e_t = 1 - mu (1 + e_n) / tan(theta) at the largest angles
+    slide = angles > 35
+    np.testing.assert_allclose(sim["e_t"][slide], 1 - 0.092 * 1.98 / np.tan(np.radians(angles[slide])), atol=2e-3)
+
+
+@pytest.mark.xfail(strict=True, reason="Hertz-Mindlin with a no-slip tangential spring returns e_t = 0.98 "
+                   "at 2 and 4 degrees (so does LIGGGHTS); the experiment has 0.79 and 0.75")
+def test_oblique_impact_hertz_mindlin_against_kharaz_below_5_degrees(kharaz_hertz):
+    angles, measured, sim = kharaz_hertz
+    small = angles < 5
+    assert np.all(np.abs(sim["e_t"][small] - measured[small]) <= 0.1)

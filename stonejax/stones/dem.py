@@ -315,7 +315,7 @@ def critical_time_step(config: DEMConfig, params: DEMParams):
 def substeps_for(config: DEMConfig, params: DEMParams, dt: float) -> int:
     """The least n_sub with dt / n_sub <= dt_fraction dt_crit (host)."""
     crit = float(critical_time_step(config, params))
-    return max(1, math.ceil(float(dt) / (config.dt_fraction * crit) * (1 + 1e-12)))
+    return max(1, math.ceil(float(dt) / (config.dt_fraction * crit) * (1 - 1e-12)))
 
 
 def check_time_step(config: DEMConfig, params: DEMParams, dt) -> None:
