@@ -119,20 +119,20 @@ def test_springs_survive_rebuilds():
         out[skin] = s
     few, many = out[0.03], out[0.0005]
     assert int(many.nbr.builds) > 10 * int(few.nbr.builds)
-    assert float(jnp.max(jnp.linalg.norm(few.nbr.bed_xi, axis=-1))) > 0      # springs were stretched
+    assert float(jnp.max(jnp.linalg.norm(few.nbr.bed_xi, axis=0))) > 0      # springs were stretched
     np.testing.assert_allclose(np.asarray(many.body.x), np.asarray(few.body.x), rtol=0, atol=1e-10)
     np.testing.assert_allclose(np.asarray(many.body.v), np.asarray(few.body.v), rtol=0, atol=1e-8)
 
 
 def test_carry_history_matches_partner_ids():
     old_idx = jnp.asarray([[3, 5, 9, 9], [0, 9, 9, 9]])
-    old_xi = jnp.arange(24.0).reshape(2, 4, 3)
+    old_xi = jnp.arange(24.0).reshape(3, 2, 4)
     new_idx = jnp.asarray([[5, 7, 3, 9], [9, 9, 9, 9]])
     xi = np.asarray(neighbors.carry_history(new_idx, old_idx, old_xi, 9))
-    np.testing.assert_array_equal(xi[0, 0], old_xi[0, 1])
-    np.testing.assert_array_equal(xi[0, 1], 0.0)
-    np.testing.assert_array_equal(xi[0, 2], old_xi[0, 0])
-    np.testing.assert_array_equal(xi[1], 0.0)
+    np.testing.assert_array_equal(xi[:, 0, 0], old_xi[:, 0, 1])
+    np.testing.assert_array_equal(xi[:, 0, 1], 0.0)
+    np.testing.assert_array_equal(xi[:, 0, 2], old_xi[:, 0, 0])
+    np.testing.assert_array_equal(xi[:, 1], 0.0)
 
 
 def test_bed_table_built_once_not_per_step():

@@ -263,8 +263,38 @@ def linear_contact_time(k_n, m_eff, h):
 # The shared force with the Coulomb slider
 # ----------------------------------------------------------------------------------------
 
-def _dot(a, b):
-    return jnp.sum(a * b, axis=-1, keepdims=True)
+def dot(a, b):
+    """a . b of two vectors given as 3-tuples of arrays."""
+    return a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
+
+
+def cross(a, b):
+    """a x b of two vectors given as 3-tuples of arrays."""
+    return (a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0])
+
+
+def pair_force_soa(law, mat: Material, delta, n, v_rel, xi, r_eff, m_eff, dt, active):
+    """``pair_force`` with every vector a 3-tuple of arrays (the layout the DEM runs in:
+    XLA fuses it into one loop over the contacts, where stacked (..., 3) arrays would make it
+    recompute the shared terms once per component)."""
+    d = jnp.where(active, delta, 0.0)
+    k_n, c_n, k_s, c_s = law.coefficients(d, r_eff, m_eff, mat)
+    vn = dot(v_rel, n)
+    vt = tuple(v_rel[a] - vn * n[a] for a in range(3))
+    f_n = k_n * d + c_n * vn                                  # normal force, repulsive > 0
+    xn = dot(xi, n)
+    xi = tuple(xi[a] - xn * n[a] + vt[a] * dt for a in range(3))   # into the tangent plane, then stretch
+    ft = tuple(-(k_s * xi[a] + c_s * vt[a]) for a in range(3))
+    ft2 = dot(ft, ft)
+    cap = mat.mu * jnp.maximum(f_n, 0.0)
+    slide = ft2 > cap * cap
+    scale = jnp.where(slide, cap / jnp.sqrt(jnp.where(slide, ft2, 1.0)), 1.0)
+    ft = tuple(f * scale for f in ft)
+    reset = slide & (k_s > 0)
+    k_safe = jnp.where(k_s > 0, k_s, 1.0)
+    xi = tuple(jnp.where(active, jnp.where(reset, -(ft[a] + c_s * vt[a]) / k_safe, xi[a]), 0.0) for a in range(3))
+    f = tuple(jnp.where(active, ft[a] - f_n * n[a], 0.0) for a in range(3))
+    return f, xi
 
 
 def pair_force(law, mat: Material, delta, n, v_rel, xi, r_eff, m_eff, dt, active):
@@ -282,21 +312,6 @@ def pair_force(law, mat: Material, delta, n, v_rel, xi, r_eff, m_eff, dt, active
     The formula is antisymmetric: swapping 1 and 2 (n -> -n, v_rel -> -v_rel, xi -> -xi)
     returns exactly -f and -xi_new, so stone-stone contacts conserve momentum to round-off.
     """
-    d = jnp.where(active, delta, 0.0)
-    k_n, c_n, k_s, c_s = law.coefficients(d, r_eff, m_eff, mat)
-    vn = _dot(v_rel, n)
-    vt = v_rel - vn * n
-    f_n = k_n * d + c_n * vn[..., 0]                         # normal force, repulsive > 0
-    xi = xi - _dot(xi, n) * n + vt * dt                      # into the tangent plane, then stretch
-    ft = -(k_s[..., None] * xi + c_s[..., None] * vt)
-    ft2 = jnp.sum(ft * ft, axis=-1)
-    cap = mat.mu * jnp.maximum(f_n, 0.0)
-    slide = ft2 > cap * cap
-    ft_norm = jnp.sqrt(jnp.where(slide, ft2, 1.0))
-    scale = jnp.where(slide, cap / jnp.where(slide, ft_norm, 1.0), 1.0)[..., None]
-    ft = ft * scale
-    k_safe = jnp.where(k_s > 0, k_s, 1.0)[..., None]
-    xi = jnp.where(slide[..., None] & (k_s[..., None] > 0), -(ft + c_s[..., None] * vt) / k_safe, xi)
-    f = ft - f_n[..., None] * n
-    a = active[..., None]
-    return jnp.where(a, f, 0.0), jnp.where(a, xi, 0.0)
+    comps = lambda a: tuple(a[..., i] for i in range(3))
+    f, xi = pair_force_soa(law, mat, delta, comps(n), comps(v_rel), comps(xi), r_eff, m_eff, dt, active)
+    return jnp.stack(f, axis=-1), jnp.stack(xi, axis=-1)

@@ -204,75 +204,97 @@ def spheres_of(body: Body, clumps: Clump) -> Spheres:
 # Contact forces
 # ----------------------------------------------------------------------------------------
 
-def _contacts(law, mat, sp: Spheres, xj, vj, wj, rj, mj, valid_j, xi, dt, r_eff=None):
-    """Forces of the contacts in the slots of each sphere; (N, K) partner arrays given.
+def _comps(a):
+    """(N, 3) -> a 3-tuple of (N,) arrays."""
+    return tuple(a[:, i] for i in range(3))
 
-    Returns (force (N, 3), torque about the sphere centre (N, 3), new springs (N, K, 3))."""
-    d = xj - sp.x[:, None, :]
-    d2 = jnp.sum(d * d, axis=-1)
+
+def _contacts(law, mat, sp, xj, vj, wj, rj, mj, valid_j, xi, dt):
+    """Forces of the contacts in the slots (N, K) of each sphere; partner data given per
+    slot (vectors as 3-tuples of (N, K) arrays; ``vj``/``wj`` None for fixed partners).
+
+    Returns (force, torque about the sphere centre) as 3-tuples of (N,) arrays, and the new
+    springs (3, N, K)."""
+    col = lambda t: tuple(c[:, None] for c in t)
+    x_i, v_i, w_i = col(sp["x"]), col(sp["v"]), col(sp["w"])
+    r_i, m_i = sp["r"][:, None], sp["m"][:, None]
+    d = tuple(xj[a] - x_i[a] for a in range(3))
+    d2 = ct.dot(d, d)
     good = valid_j & (d2 > 0)
     dist = jnp.sqrt(jnp.where(good, d2, 1.0))
-    n = d / dist[..., None]
-    delta = sp.r[:, None] + rj - dist
+    n = tuple(c / dist for c in d)
+    delta = r_i + rj - dist
     active = good & (delta > 0)
-    a_i = sp.r[:, None] - 0.5 * delta
-    a_j = rj - 0.5 * delta
-    vi = sp.v[:, None, :] + jnp.cross(sp.w[:, None, :], a_i[..., None] * n)
-    vjc = vj + jnp.cross(wj, -a_j[..., None] * n)
-    r_eff = sp.r[:, None] * rj / (sp.r[:, None] + rj) if r_eff is None else r_eff
-    m_eff = sp.m[:, None] * mj / (sp.m[:, None] + mj) if mj is not None else jnp.broadcast_to(sp.m[:, None], delta.shape)
-    f, xi = ct.pair_force(law, mat, delta, n, vi - vjc, xi, r_eff, m_eff, dt, active)
-    torque = jnp.cross(a_i[..., None] * n, f)
-    return jnp.sum(f, axis=1), jnp.sum(torque, axis=1), xi
+    a_i = r_i - 0.5 * delta
+    arm = tuple(a_i * c for c in n)
+    spin = ct.cross(w_i, arm)
+    v = tuple(v_i[a] + spin[a] for a in range(3))
+    if vj is not None:  # a moving partner: its contact point at -a_j n from its centre
+        a_j = rj - 0.5 * delta
+        spin_j = ct.cross(wj, tuple(-a_j * c for c in n))
+        v = tuple(v[a] - (vj[a] + spin_j[a]) for a in range(3))
+    r_eff = r_i * rj / (r_i + rj)
+    m_eff = m_i * mj / (m_i + mj) if mj is not None else jnp.broadcast_to(m_i, delta.shape)
+    f, xi = ct.pair_force_soa(law, mat, delta, n, v, tuple(xi), r_eff, m_eff, dt, active)
+    torque = ct.cross(arm, f)
+    return tuple(jnp.sum(c, axis=1) for c in f), tuple(jnp.sum(c, axis=1) for c in torque), jnp.stack(xi)
 
 
 def sphere_forces(config: DEMConfig, params: DEMParams, sp: Spheres, nbr: nb.NeighborList, dt):
-    """Contact force and torque (about its centre) on every sphere, and the new springs
-    (each spring advanced by the tangential motion over ``dt``; dt = 0 leaves them)."""
+    """Contact force and torque (about its centre) on every sphere, (N, 3) each, and the new
+    springs (each advanced by the tangential motion over ``dt``; dt = 0 leaves them)."""
     law = config.law
     p = params.contact
     n = sp.x.shape[0]
-    f = jnp.zeros_like(sp.x)
-    t = jnp.zeros_like(sp.x)
+    soa = {"x": _comps(sp.x), "v": _comps(sp.v), "w": _comps(sp.w), "r": sp.r, "m": sp.m}
+    zero = jnp.zeros(n, sp.x.dtype)
+    f, t = (zero, zero, zero), (zero, zero, zero)
+    add = lambda a, b: tuple(a[i] + b[i] for i in range(3))
     xi, bed_xi, wall_xi = nbr.xi, nbr.bed_xi, nbr.wall_xi
     if config.pairs:
-        mat = ct.stone_material(p)
         j = nbr.idx
         ok = j < n
         jj = jnp.where(ok, j, 0)
-        fi, ti, xi = _contacts(law, mat, sp, sp.x[jj], sp.v[jj], sp.w[jj], sp.r[jj], sp.m[jj], ok, nbr.xi, dt)
-        f, t = f + fi, t + ti
+        gather = lambda t: tuple(c[jj] for c in t)
+        fi, ti, xi = _contacts(law, ct.stone_material(p), soa, gather(soa["x"]), gather(soa["v"]), gather(soa["w"]),
+                               sp.r[jj], sp.m[jj], ok, nbr.xi, dt)
+        f, t = add(f, fi), add(t, ti)
     if params.bed is not None and config.bed_neighbors > 0:
-        mat = ct.stone_material(p)
         bed = params.bed
-        m_bed = bed.radii.shape[0]
         j = nbr.bed_idx
-        ok = j < m_bed
+        ok = j < bed.radii.shape[0]
         jj = jnp.where(ok, j, 0)
-        zero = jnp.zeros(j.shape + (3,), sp.x.dtype)
-        fi, ti, bed_xi = _contacts(law, mat, sp, bed.centres[jj], zero, zero, bed.radii[jj], None, ok, nbr.bed_xi, dt)
-        f, t = f + fi, t + ti
+        xb = tuple(bed.centres[:, a][jj] for a in range(3))
+        fi, ti, bed_xi = _contacts(law, ct.stone_material(p), soa, xb, None, None, bed.radii[jj], None, ok,
+                                   nbr.bed_xi, dt)
+        f, t = add(f, fi), add(t, ti)
     if config.walls:
         mat = ct.wall_material(p)
-        normals = jnp.asarray([w.normal for w in config.walls], sp.x.dtype)      # (W, 3)
-        offsets = jnp.asarray([w.offset for w in config.walls], sp.x.dtype)
-        dist = sp.x @ normals.T - offsets                                         # (N, W)
-        # the wall as a partner "sphere" of huge radius touching the same point: d = -n dist
-        nw = -normals[None, :, :]
-        delta = sp.r[:, None] - dist
+        dtype = sp.x.dtype
+        # a wall is a partner touching along -normal: n = -normal, distance = normal . x - offset
+        nw = tuple(jnp.asarray([-w.normal[a] for w in config.walls], dtype)[None, :] for a in range(3))   # (1, W)
+        offsets = jnp.asarray([w.offset for w in config.walls], dtype)[None, :]
+        x_i = tuple(c[:, None] for c in soa["x"])
+        dist = -ct.dot(x_i, nw) - offsets                                                              # (N, W)
+        r_i = sp.r[:, None]
+        delta = r_i - dist
         active = sp.valid[:, None] & (delta > 0)
-        a_i = sp.r[:, None] - 0.5 * delta
-        vi = sp.v[:, None, :] + jnp.cross(sp.w[:, None, :], a_i[..., None] * nw)
-        r_eff = jnp.broadcast_to(sp.r[:, None], delta.shape)
+        a_i = r_i - 0.5 * delta
+        arm = tuple(a_i * c for c in nw)
+        spin = ct.cross(tuple(c[:, None] for c in soa["w"]), arm)
+        v = tuple(soa["v"][a][:, None] + spin[a] for a in range(3))
+        n_w = tuple(jnp.broadcast_to(c, delta.shape) for c in nw)
         m_eff = jnp.broadcast_to(sp.m[:, None], delta.shape)
-        fw, wall_xi = ct.pair_force(law, mat, delta, jnp.broadcast_to(nw, vi.shape), vi, nbr.wall_xi, r_eff, m_eff,
-                                    dt, active)
-        f = f + jnp.sum(fw, axis=1)
-        t = t + jnp.sum(jnp.cross(a_i[..., None] * nw, fw), axis=1)
+        fw, wxi = ct.pair_force_soa(law, mat, delta, n_w, v, tuple(nbr.wall_xi), jnp.broadcast_to(r_i, delta.shape),
+                                    m_eff, dt, active)
+        tw = ct.cross(arm, fw)
+        f = add(f, tuple(jnp.sum(c, axis=1) for c in fw))
+        t = add(t, tuple(jnp.sum(c, axis=1) for c in tw))
+        wall_xi = jnp.stack(wxi)
     mask = sp.valid[:, None]
     nbr = nb.NeighborList(idx=nbr.idx, xi=xi, bed_idx=nbr.bed_idx, bed_xi=bed_xi, wall_xi=wall_xi,
                           x_build=nbr.x_build, overflow=nbr.overflow, builds=nbr.builds)
-    return jnp.where(mask, f, 0.0), jnp.where(mask, t, 0.0), nbr
+    return jnp.where(mask, jnp.stack(f, -1), 0.0), jnp.where(mask, jnp.stack(t, -1), 0.0), nbr
 
 
 def stone_forces(config: DEMConfig, params: DEMParams, body: Body, nbr: nb.NeighborList, dt):
@@ -397,7 +419,7 @@ def init_state(config: DEMConfig, params: DEMParams, body: Body, *, check_overla
         if tolerance is None:
             tolerance = 1e-9 * float(jnp.min(jnp.where(params.clumps.mask, params.clumps.radii, jnp.inf)))
         _check_overlaps(config, params, body, nbr, tolerance)
-    f, t, nbr = jax.jit(stone_forces, static_argnums=0)(config, params, body, nbr, 0.0)
+    f, t, _ = jax.jit(stone_forces, static_argnums=0)(config, params, body, nbr, 0.0)  # springs stay at rest
     dtype = body.x.dtype
     return DEMState(body=body, force=f, torque=t, nbr=nbr, t=jnp.zeros((), dtype), step=jnp.zeros((), jnp.int32),
                     errors=jnp.zeros((), jnp.int32), error_step=jnp.int32(-1),

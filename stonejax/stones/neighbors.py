@@ -123,10 +123,11 @@ def _compact(cand, ok, k: int, sentinel: int):
 
 
 def carry_history(new_idx, old_idx, old_xi, sentinel: int):
-    """Tangential springs for the slots of ``new_idx``: the old slot's with the same partner,
-    zero for a new partner or an empty slot (exact: at most one old slot matches)."""
+    """Tangential springs (3, N, K) for the slots of ``new_idx`` (N, K): the old slot's with
+    the same partner, zero for a new partner or an empty slot (exact: at most one old slot
+    matches). ``old_xi`` is (3, N, K_old), components first."""
     match = (new_idx[:, :, None] == old_idx[:, None, :]) & (new_idx[:, :, None] != sentinel)
-    return jnp.sum(jnp.where(match[..., None], old_xi[:, None, :, :], 0.0), axis=2)
+    return jnp.sum(jnp.where(match[None], old_xi[:, :, None, :], 0.0), axis=3)
 
 
 class BedTable(eqx.Module):
@@ -156,9 +157,9 @@ def bed_table(grid: CellGrid, centres, radii, capacity: int | None = None) -> Be
 class NeighborList(eqx.Module):
     """Neighbour lists of the N moving spheres and the springs of their contacts.
 
-    Fields: idx (N, K) partner sphere ids (sentinel N); xi (N, K, 3) their springs [m];
-    bed_idx (N, Kb) bed sphere ids (sentinel M) and bed_xi (N, Kb, 3); wall_xi (N, W, 3) the
-    springs against the walls; x_build (N, 3) positions at the last build [m]; overflow (bool)
+    Fields: idx (N, K) partner sphere ids (sentinel N); xi (3, N, K) their springs [m]
+    (components first, the layout the force loop reads); bed_idx (N, Kb) bed sphere ids
+    (sentinel M) and bed_xi (3, N, Kb); wall_xi (3, N, W) the springs against the walls; x_build (N, 3) positions at the last build [m]; overflow (bool)
     set when a capacity was too small at a build; builds (int32) the number of builds.
     """
 
@@ -174,9 +175,9 @@ class NeighborList(eqx.Module):
 
 def empty_list(n: int, k: int, kb: int, n_walls: int, n_bed: int, dtype) -> NeighborList:
     """A list with no partners (to be built before use)."""
-    return NeighborList(idx=jnp.full((n, k), n, jnp.int32), xi=jnp.zeros((n, k, 3), dtype),
-                        bed_idx=jnp.full((n, kb), n_bed, jnp.int32), bed_xi=jnp.zeros((n, kb, 3), dtype),
-                        wall_xi=jnp.zeros((n, n_walls, 3), dtype),
+    return NeighborList(idx=jnp.full((n, k), n, jnp.int32), xi=jnp.zeros((3, n, k), dtype),
+                        bed_idx=jnp.full((n, kb), n_bed, jnp.int32), bed_xi=jnp.zeros((3, n, kb), dtype),
+                        wall_xi=jnp.zeros((3, n, n_walls), dtype),
                         x_build=jnp.full((n, 3), jnp.inf, dtype), overflow=jnp.asarray(False),
                         builds=jnp.zeros((), jnp.int32))
 
