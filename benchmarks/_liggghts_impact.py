@@ -44,8 +44,7 @@ import tempfile
 from pathlib import Path
 
 import numpy as np
-
-EXECUTABLES = ("liggghts", "lmp_debian", "lmp_mpi", "lmp_serial", "lmp_auto", "lmp")
+from _liggghts import _VERSION, EXECUTABLES, find_executable
 
 # Kharaz, Gorham & Salman (2001): the CSV's angles, then those of its omega curve.
 ANGLES_DEG = (2.0275, 3.9282, 9.6304, 20.0845, 30.2218, 39.3031, 49.5459, 59.8416,
@@ -61,7 +60,6 @@ GAP = 1e-7
 CSV = Path(__file__).resolve().parents[1] / "stonejax" / "data" / "kharaz2001_oblique_impact.csv"
 
 _RESULT = re.compile(r"^IMPACT_RESULT\s+(\S+)\s+(\S+)\s+(\S+)\s+(\S+)\s*$", re.MULTILINE)
-_VERSION = re.compile(r"LIGGGHTS\s*\(Version\s+(?:LIGGGHTS-\w+\s+)?([0-9][0-9.]*)")
 
 _INPUT = """\
 atom_style granular
@@ -96,15 +94,6 @@ thermo_style custom step atoms ke
 run {steps}
 print "IMPACT_RESULT ${{vxo}} ${{vzo}} ${{wyo}} ${{gap}}"
 """
-
-
-def find_executable():
-    """The path of the LIGGGHTS executable on PATH, or None."""
-    for name in EXECUTABLES:
-        path = shutil.which(name)
-        if path:
-            return path
-    return None
 
 
 def sphere_mass():

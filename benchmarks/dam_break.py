@@ -17,11 +17,10 @@ import jax
 
 jax.config.update("jax_enable_x64", True)
 
-import numpy as np  # noqa: E402
+import numpy as np
+from _common import device, figure, save
 
-from _common import device, figure, save  # noqa: E402
-
-from stonejax import scenes  # noqa: E402
+from stonejax import scenes
 
 
 def main():

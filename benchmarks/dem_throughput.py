@@ -29,7 +29,7 @@ import jax
 
 sys.path.insert(0, os.path.dirname(__file__))
 
-from _common import device  # noqa: E402
+from _common import device
 
 
 def _scene(clumps: bool, dtype):

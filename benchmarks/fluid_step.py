@@ -32,12 +32,12 @@ import jax
 
 jax.config.update("jax_enable_x64", True)
 
-import jax.numpy as jnp  # noqa: E402
+import jax.numpy as jnp
 
-import stonejax  # noqa: E402
-from stonejax.grid import cell_coordinates  # noqa: E402
-from stonejax.rollout import _chunk  # noqa: E402
-from stonejax.scenes import taylor_green  # noqa: E402
+import stonejax
+from stonejax.grid import cell_coordinates
+from stonejax.rollout import _chunk
+from stonejax.scenes import taylor_green
 
 NU = 1e-3
 RTOL = {"float32": 1e-5, "float64": 1e-6}

@@ -17,11 +17,10 @@ import jax
 
 jax.config.update("jax_enable_x64", True)
 
-import numpy as np  # noqa: E402
+import numpy as np
+from _common import device, figure, save
 
-from _common import device, figure, save  # noqa: E402
-
-from stonejax.fluid.vof_cases import reversed_vortex  # noqa: E402
+from stonejax.fluid.vof_cases import reversed_vortex
 
 BASILISK_PLIC = {32: 0.0609, 64: 0.0117, 128: 0.00140}
 SCHEMES = ("plic", "thinc", "donor_acceptor")

@@ -30,8 +30,11 @@ _MESSAGES = {
     NAN: ("NaN or Inf in the velocity field",
           "the run diverged; reduce dt (stable estimate {dt_stable:.4g} s)"),
     DEM_DT: ("DEM substep above the configured fraction of the critical contact time step",
-             "raise Config.n_sub or lower E"),
-    NEIGHBOR_OVERFLOW: ("neighbour list overflow", "reallocate with more capacity"),
+             "raise DEMConfig.n_sub (stones.dem.substeps_for gives the count) or lower E"),
+    NEIGHBOR_OVERFLOW: ("neighbour list overflow (more partners than DEMConfig.max_neighbors or "
+                        "bed_neighbors, or more spheres in a cell than cell_capacity)",
+                        "stones.dem.run grows the capacities and reruns the chunk; or size them with "
+                        "stones.dem.fit_config"),
     STONE_LEFT_DOMAIN: ("a stone left the domain", "enlarge the domain or retire stones at the outlet"),
 }
 
