@@ -269,28 +269,25 @@ def sphere_forces(config: DEMConfig, params: DEMParams, sp: Spheres, nbr: nb.Nei
                                    nbr.bed_xi, dt)
         f, t = add(f, fi), add(t, ti)
     if config.walls:
+        # one pass per wall over all spheres (W is small and static): (N,) arrays only, sums
+        # without reductions; the wall touches a sphere along n = -normal
         mat = ct.wall_material(p)
-        dtype = sp.x.dtype
-        # a wall is a partner touching along -normal: n = -normal, distance = normal . x - offset
-        nw = tuple(jnp.asarray([-w.normal[a] for w in config.walls], dtype)[None, :] for a in range(3))   # (1, W)
-        offsets = jnp.asarray([w.offset for w in config.walls], dtype)[None, :]
-        x_i = tuple(c[:, None] for c in soa["x"])
-        dist = -ct.dot(x_i, nw) - offsets                                                              # (N, W)
-        r_i = sp.r[:, None]
-        delta = r_i - dist
-        active = sp.valid[:, None] & (delta > 0)
-        a_i = r_i - 0.5 * delta
-        arm = tuple(a_i * c for c in nw)
-        spin = ct.cross(tuple(c[:, None] for c in soa["w"]), arm)
-        v = tuple(soa["v"][a][:, None] + spin[a] for a in range(3))
-        n_w = tuple(jnp.broadcast_to(c, delta.shape) for c in nw)
-        m_eff = jnp.broadcast_to(sp.m[:, None], delta.shape)
-        fw, wxi = ct.pair_force_soa(law, mat, delta, n_w, v, tuple(nbr.wall_xi), jnp.broadcast_to(r_i, delta.shape),
-                                    m_eff, dt, active)
-        tw = ct.cross(arm, fw)
-        f = add(f, tuple(jnp.sum(c, axis=1) for c in fw))
-        t = add(t, tuple(jnp.sum(c, axis=1) for c in tw))
-        wall_xi = jnp.stack(wxi)
+        r_i, m_i = sp.r, sp.m
+        new_xi = []
+        for k, wall in enumerate(config.walls):
+            nw = tuple(-c for c in wall.normal)
+            dist = -ct.dot(soa["x"], nw) - wall.offset
+            delta = r_i - dist
+            active = sp.valid & (delta > 0)
+            a_i = r_i - 0.5 * delta
+            arm = tuple(a_i * c for c in nw)
+            spin = ct.cross(soa["w"], arm)
+            v = tuple(soa["v"][a] + spin[a] for a in range(3))
+            n_w = tuple(jnp.full_like(delta, c) for c in nw)
+            fw, wxi = ct.pair_force_soa(law, mat, delta, n_w, v, tuple(nbr.wall_xi[:, :, k]), r_i, m_i, dt, active)
+            f, t = add(f, fw), add(t, ct.cross(arm, fw))
+            new_xi.append(jnp.stack(wxi))
+        wall_xi = jnp.stack(new_xi, axis=-1)
     mask = sp.valid[:, None]
     nbr = nb.NeighborList(idx=nbr.idx, xi=xi, bed_idx=nbr.bed_idx, bed_xi=bed_xi, wall_xi=wall_xi,
                           x_build=nbr.x_build, overflow=nbr.overflow, builds=nbr.builds)
