@@ -46,6 +46,11 @@ class Config:
         ``VOFScheme``.
       cfl_max: largest advective CFL number dt sum_c max|u_c| / dx allowed.
       viscous_max: largest viscous number dt max(nu + nu_t) / dx^2 allowed.
+      stones: a ``stones.dem.DEMConfig``: stones coupled to the fluid (``coupling``); it
+        turns ``solid_field`` on, the solid fraction then following the stones.
+      coupling: a ``coupling.Coupling`` (sub-cells per cell edge, stone window); default
+        ``Coupling()`` when there are stones.
+      move_stones: False holds the stones where they are (the fluid force is still computed).
     """
 
     shape: tuple
@@ -59,8 +64,21 @@ class Config:
     vof: object = "plic"
     cfl_max: float = 0.5
     viscous_max: float = 0.075
+    stones: object = None
+    coupling: object = None
+    move_stones: bool = True
 
     def __post_init__(self):
+        if self.stones is not None:
+            from .coupling import Coupling
+            from .stones.dem import DEMConfig
+            if not isinstance(self.stones, DEMConfig):
+                raise ValueError(f"Config.stones = {self.stones!r}: must be a stones.dem.DEMConfig or None")
+            object.__setattr__(self, "solid_field", True)
+            if self.coupling is None:
+                object.__setattr__(self, "coupling", Coupling())
+            if not isinstance(self.coupling, Coupling):
+                raise ValueError(f"Config.coupling = {self.coupling!r}: must be a coupling.Coupling")
         shape = tuple(int(n) for n in self.shape) if _is_seq(self.shape) else None
         if shape is None or len(shape) != 3:
             raise ValueError(f"Config.shape = {self.shape!r}: must be three cell counts (nx, ny, nz)")

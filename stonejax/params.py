@@ -43,6 +43,8 @@ class Params(eqx.Module):
       inflow: face name -> normal velocity on that face, one value per boundary cell
         (positive into the domain at a lower face) [m/s].
       inflow_fraction: face name -> liquid fraction f of what enters there [-].
+      stones: the ``stones.dem.DEMParams`` of a scene with stones (contact parameters,
+        shapes and masses, the bed), or None.
     """
 
     dx: jax.Array
@@ -60,6 +62,7 @@ class Params(eqx.Module):
     wall_velocity: jax.Array
     inflow: dict
     inflow_fraction: dict
+    stones: object = None
 
     def __check_init__(self):
         for name in _POSITIVE:
@@ -77,7 +80,7 @@ class Params(eqx.Module):
 def make_params(config, *, dx, dt, rho=1000.0, mu=8.9e-4, rho_g=1.2, mu_g=1.8e-5, rho_s=2650.0,
                 mu_s=None, cs=0.173, a_plus=26.0, gravity=(0.0, 0.0, -9.81), pressure_gradient=(0.0, 0.0, 0.0),
                 wall_velocity=None,
-                inflow=None, inflow_fraction=None, dtype=None) -> Params:
+                inflow=None, inflow_fraction=None, stones=None, dtype=None) -> Params:
     """Build and check Params for ``config``.
 
     ``wall_velocity`` maps a face name (``'y+'``) to its velocity vector; ``inflow`` maps an
@@ -125,7 +128,16 @@ def make_params(config, *, dx, dt, rho=1000.0, mu=8.9e-4, rho_g=1.2, mu_g=1.8e-5
     return Params(dx=f(dx), dt=f(dt), rho_l=f(rho), rho_g=f(rho_g), rho_s=f(rho_s), mu_l=f(mu),
                   mu_g=f(mu_g), mu_s=f(mu if mu_s is None else mu_s), cs=f(cs), a_plus=f(a_plus),
                   gravity=f(g), pressure_gradient=f(gp), wall_velocity=f(wv), inflow=flows,
-                  inflow_fraction=fractions)
+                  inflow_fraction=fractions, stones=_check_stones(config, stones, g))
+
+
+def _check_stones(config, stones, gravity):
+    if (config.stones is None) != (stones is None):
+        raise ValueError("stones: Config.stones and the stones' DEMParams go together; give both or neither")
+    if stones is not None and not np.allclose(np.asarray(stones.gravity), gravity):
+        raise ValueError(f"stones.gravity = {np.asarray(stones.gravity).tolist()}: must equal gravity = "
+                         f"{gravity.tolist()} (the stones fall in the same field as the water)")
+    return stones
 
 
 def gravity_for_slope(slope: float, g: float = 9.81):

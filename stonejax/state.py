@@ -31,6 +31,8 @@ class State(eqx.Module):
     cfl: jax.Array
     solve_iterations: jax.Array
     solve_residual: jax.Array
+    stones: object = None
+    fluid_force: object = None
 
 
 def _fraction_field(name, value, config, dtype, enabled, flag):
@@ -47,7 +49,7 @@ def _fraction_field(name, value, config, dtype, enabled, flag):
     return a
 
 
-def init_state(config, params, velocity=None, pressure=None, solid=None, liquid=None) -> State:
+def init_state(config, params, velocity=None, pressure=None, solid=None, liquid=None, stones=None) -> State:
     """Initial State.
 
     Args:
@@ -56,6 +58,8 @@ def init_state(config, params, velocity=None, pressure=None, solid=None, liquid=
       pressure: None or a cell array [Pa].
       solid: solid fraction a on cells, values in [0, 1] (needs ``config.solid_field``).
       liquid: liquid fraction f on cells, values in [0, 1] (needs ``config.free_surface``).
+      stones: the ``stones.dem.DEMState`` of the stones (needs ``config.stones``); the solid
+        fraction then comes from them.
     """
     dtype = params.dx.dtype
     shapes = config.face_shapes
@@ -73,10 +77,21 @@ def init_state(config, params, velocity=None, pressure=None, solid=None, liquid=
     p = jnp.zeros(config.shape, dtype) if pressure is None else jnp.asarray(pressure, dtype)
     if p.shape != config.shape:
         raise ValueError(f"pressure.shape = {p.shape}: must be {config.shape}")
+    fluid_force = None
+    if config.stones is not None:
+        if stones is None or solid is not None:
+            raise ValueError("stones: Config.stones needs the stones' DEMState (stones=...), and the solid "
+                             "fraction then comes from them (solid=None)")
+        from .coupling import check_stones_in_domain, solid_fraction
+        check_stones_in_domain(config, params, stones)
+        solid = solid_fraction(config, config.coupling, stones.body, params.stones.clumps, params.dx)[0]
+        fluid_force = (jnp.zeros_like(stones.body.x), jnp.zeros_like(stones.body.x))
+    elif stones is not None:
+        raise ValueError("stones: given, but Config.stones is None")
     a = _fraction_field("solid", solid, config, dtype, config.solid_field, "solid_field")
     f = _fraction_field("liquid", liquid, config, dtype, config.free_surface, "free_surface")
     z = lambda dt: jnp.zeros((), dt)
     return State(u=u, p=p, h_prev=tuple(jnp.zeros_like(c) for c in u), a=a, f=f, t=z(dtype),
                  step=z(jnp.int32), errors=z(jnp.int32), error_step=jnp.int32(-1),
                  dt_stable=jnp.asarray(jnp.inf, dtype), cfl=z(dtype),
-                 solve_iterations=z(jnp.int32), solve_residual=z(dtype))
+                 solve_iterations=z(jnp.int32), solve_residual=z(dtype), stones=stones, fluid_force=fluid_force)

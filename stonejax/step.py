@@ -2,14 +2,21 @@
 
 Stages, in order, each under ``jax.named_scope``:
 
+0. ``solid_fraction`` (with stones) the solid fraction a of the cells and faces and the
+                   solid momentum a u_s of (7) from the stones' poses (``coupling``).
 1. ``properties``  rho and mu of the mixture, (4).
 2. ``predict``     advection, viscosity (nu + nu_t of (3)), gravity and the old pressure
                    gradient of (2) -> u*, second-order Adams-Bashforth.
+   ``impose_solid`` (with stones) the blend (5) of the rigid velocity into u*.
 3. ``project``     SMAC correction: solve div((1/rho) grad phi) = div u*/dt, u = u* -
                    (dt/rho) grad phi, P += phi; continuity (1).
+   ``fluid_force`` (with stones) (10)-(11) per stone from the new pressure and the
+                   viscous force density.
 4. ``advect_vof``  transport of the liquid fraction by (6) with the projected velocity
                    (only with ``Config.free_surface``).
-5. ``diagnostics`` CFL and viscous numbers, NaN check, solver convergence -> error bits.
+5. ``dem``         (with moving stones) contacts and (8)-(9) in DEM substeps, the fluid force
+                   held (``stones.dem``).
+6. ``diagnostics`` CFL and viscous numbers, NaN check, solver convergence -> error bits.
 
 Stages that a scene does not need are absent from its program: no LES without
 ``Config.les``, uniform-viscosity stencils where rho and mu are uniform, the FFT solve
@@ -17,16 +24,20 @@ where the density is constant and the box periodic.
 """
 from __future__ import annotations
 
+import dataclasses
 import functools
 
 import jax
 import jax.numpy as jnp
 
-from . import errors
+from . import coupling, errors
+from .boundaries import apply_velocity_bc
 from .fluid import mixture, momentum
 from .fluid.pressure import project
 from .fluid.vof import advect_fraction
+from .ops import gradient
 from .state import State
+from .stones.dem import make_dem_step
 
 
 @functools.lru_cache(maxsize=None)
@@ -34,17 +45,43 @@ def make_step(config):
     """The jit-able step function of ``config`` (the same object for equal configs, so
     programs are compiled once)."""
     kinds = config.boundaries
+    stones = config.stones is not None
+    advance = make_dem_step(config.stones) if stones and config.move_stones else None
 
     def step(state: State, params) -> State:
+        a, stone_state, fluid_force = state.a, state.stones, state.fluid_force
+        if stones:
+            with jax.named_scope("solid_fraction"):
+                body, clumps = state.stones.body, params.stones.clumps
+                a, windows = coupling.solid_fraction(config, config.coupling, body, clumps, params.dx)
+                faces = coupling.face_terms(config, body, windows, params.dx)
+                state = dataclasses.replace(state, a=a)
         with jax.named_scope("properties"):
             rho, mu = mixture.properties(config, params, state)
             rho_f = mixture.face_density(config, rho)
+            # with stones the predictor advances the fluid's own momentum (u_l of (5)): its
+            # density and viscosity, no solid; the stones enter through the blend (5)
+            rho_p, mu_p = mixture.properties(config, params, state, with_solid=not stones)
+            rho_pf = mixture.face_density(config, rho_p) if stones else rho_f
         with jax.named_scope("predict"):
-            h, nu_max = momentum.explicit_acceleration(config, params, state.u, rho, mu, rho_f)
-            u_star = momentum.predict(config, params, state, h, rho_f)
+            h, nu_max, visc = momentum.explicit_acceleration(config, params, state.u, rho_p, mu_p, rho_pf,
+                                                             viscous=True)
+            u_star = momentum.predict(config, params, state, h, rho_pf)
+        if stones:
+            with jax.named_scope("impose_solid"):
+                rho_fl_f = tuple(jnp.broadcast_to(r, s) for r, s in zip(rho_pf, config.face_shapes))
+                u_star = apply_velocity_bc(coupling.blend(u_star, faces, params.rho_s, rho_fl_f), kinds,
+                                           params.inflow)
         with jax.named_scope("project"):
             beta = tuple(1.0 / r for r in rho_f)
             u, phi, stats = project(config.pressure_solver, u_star, beta, kinds, params.dx, params.dt)
+        if stones:
+            with jax.named_scope("fluid_force"):
+                gp = gradient(state.p + phi, kinds, params.dx)
+                density = tuple(-gp[c] - params.pressure_gradient[c] + rho_pf[c] * visc[c] for c in range(3))
+                fluid_force = coupling.fluid_force(config, body, windows, faces, density, params.dx)
+            if advance is not None:
+                stone_state = advance(state.stones, params.stones, params.dt, *fluid_force)
         f = state.f
         if config.free_surface:
             with jax.named_scope("advect_vof"):
@@ -59,13 +96,16 @@ def make_step(config):
                     | jnp.where(visc > config.viscous_max, errors.VISCOUS, 0)
                     | jnp.where(stats.converged, 0, errors.PRESSURE_NOT_CONVERGED)
                     | jnp.where(finite, 0, errors.NAN)).astype(jnp.int32)
+            if advance is not None:
+                bits = bits | stone_state.errors.astype(jnp.int32)
             first = (state.errors == 0) & (bits != 0)
         return State(
-            u=u, p=state.p + phi, h_prev=h, a=state.a, f=f, t=state.t + params.dt, step=state.step + 1,
+            u=u, p=state.p + phi, h_prev=h, a=a, f=f, t=state.t + params.dt, step=state.step + 1,
             errors=state.errors | bits,
             error_step=jnp.where(first, state.step, state.error_step),
             dt_stable=jnp.where(first, dt_stable.astype(state.dt_stable.dtype), state.dt_stable),
             cfl=cfl.astype(state.cfl.dtype), solve_iterations=stats.iterations.astype(jnp.int32),
-            solve_residual=stats.residual.astype(state.solve_residual.dtype))
+            solve_residual=stats.residual.astype(state.solve_residual.dtype), stones=stone_state,
+            fluid_force=fluid_force)
 
     return step

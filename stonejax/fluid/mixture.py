@@ -12,17 +12,27 @@ it joins, which is what the momentum of the face control volume weighs.
 """
 from __future__ import annotations
 
+import jax.numpy as jnp
+
 from ..ops import cell_to_faces
 
 
-def properties(config, params, state):
-    """Cell density [kg/m^3] and dynamic viscosity [Pa s]; scalars where uniform."""
+def fluid_density(config, params, state):
+    """The density of the fluid part of a cell, f rho_l + (1 - f) rho_g (no solid) [kg/m^3]."""
+    if config.free_surface:
+        return state.f * params.rho_l + (1 - state.f) * params.rho_g
+    return params.rho_l
+
+
+def properties(config, params, state, with_solid: bool = True):
+    """Cell density [kg/m^3] and dynamic viscosity [Pa s]; scalars where uniform. Without
+    ``with_solid``, those of the fluid part alone (the water and air of (4))."""
     rho, mu = params.rho_l, params.mu_l
     if config.free_surface:
         f = state.f
         rho = f * rho + (1 - f) * params.rho_g
         mu = f * mu + (1 - f) * params.mu_g
-    if config.solid_field:
+    if config.solid_field and with_solid:
         a = state.a
         rho = a * params.rho_s + (1 - a) * rho
         mu = a * params.mu_s + (1 - a) * mu
@@ -31,6 +41,6 @@ def properties(config, params, state):
 
 def face_density(config, rho):
     """Density on the faces of each velocity component."""
-    if config.constant_density:
+    if config.constant_density or jnp.ndim(rho) == 0:
         return (rho, rho, rho)
     return cell_to_faces(rho, config.boundaries)

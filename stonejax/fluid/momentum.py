@@ -24,9 +24,9 @@ from .diffusion import viscous_stress_divergence, viscous_uniform
 from .les import smagorinsky, van_driest_damping
 
 
-def explicit_acceleration(config, params, u, rho, mu, rho_f):
+def explicit_acceleration(config, params, u, rho, mu, rho_f, viscous: bool = False):
     """H of the predictor for each component [m/s^2], and the largest kinematic viscosity
-    nu + nu_t in the domain [m^2/s]."""
+    nu + nu_t in the domain [m^2/s]; with ``viscous``, also the viscous part of H alone."""
     kinds, w, dx = config.boundaries, config.width, params.dx
     shapes = config.face_shapes
     padded = tuple(pad_velocity_component(u[c], c, kinds, params.wall_velocity, w) for c in range(3))
@@ -48,7 +48,7 @@ def explicit_acceleration(config, params, u, rho, mu, rho_f):
         nu_max = jnp.max(mu_eff / rho)
     h = tuple(a + v + params.gravity[c] - params.pressure_gradient[c] / rho_f[c]
               for c, (a, v) in enumerate(zip(adv, visc)))
-    return h, nu_max
+    return (h, nu_max, visc) if viscous else (h, nu_max)
 
 
 def predict(config, params, state, h, rho_f):

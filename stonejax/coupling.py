@@ -1,0 +1,258 @@
+"""Fluid-stone coupling: the solid fraction a of (4) from sub-cells, the rigid velocity (7),
+the one-fluid velocity (5), and the fluid force and torque (10)-(11) on each stone.
+
+Solid fraction (the paper's Figure 4). Each cell is cut into n x n x n sub-cells; a sub-cell
+centre p counts by the smooth indicator
+
+    chi(p) = S(clip(1/2 - phi(p) / h, 0, 1)),  S(t) = 3 t^2 - 2 t^3,  phi(p) = min_k (|p - c_k| - r_k),
+
+phi the signed distance to the union of the stone's spheres and h = dx / n the sub-cell size:
+a smoothstep ramp one sub-cell wide, so a is continuously differentiable in the stone's pose
+and gradients flow from the pose into the flow (a 0/1 count has none). a of a cell is the mean of
+chi over its sub-cells. Only cells near a stone are visited: each stone owns a cubic window
+of ``Coupling.window`` cells per axis around its centre (its bounding sphere plus a cell),
+evaluated as one dense block and added into the grid, so a stone costs window^3 n^3 sphere
+distances whatever the size of the domain.
+
+Faces. The solid fraction of a face is the mean of its two cells (per stone, inside the
+window), and the solid momentum on a face is a_f u_s with u_s = v_G + omega x r (7) at the
+face. The blend (5) of the predicted velocity u* on a face is
+
+    u = { a_f rho_s u_s + (1 - a_f) rho_fl u* } / { a_f rho_s + (1 - a_f) rho_fl },
+
+rho_fl the fluid density there (water, or the water-air mixture of (4)).
+
+Force and torque (10)-(11): F = sum over faces of a_f (-dP/dx_c + f_visc,c) dx^3 per
+component c, with P the pressure after the projection and f_visc = rho (nu + nu_t) lap u the
+viscous force density of the predictor; N = sum a_f (x_f - x_G) x (that force), each product
+taken on the faces of its own component. For still water P is hydrostatic outside the stone,
+and the a-weighted sum of -grad P is the integral of P n over the diffuse surface: Archimedes'
+rho_w g V.
+"""
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from .boundaries import PERIODIC
+from .stones.rigid import quat_rotate, sphere_positions
+
+
+@dataclasses.dataclass(frozen=True)
+class Coupling:
+    """Static choices of the coupling: ``subcells`` n per cell edge (>= 1) and the stone
+    window in cells per axis (>= 2)."""
+
+    subcells: int = 2
+    window: int = 4
+
+    def __post_init__(self):
+        for name, low in (("subcells", 1), ("window", 2)):
+            v = getattr(self, name)
+            if not (isinstance(v, (int, np.integer)) and not isinstance(v, bool) and v >= low):
+                raise ValueError(f"Coupling.{name} = {v!r}: must be an integer >= {low}")
+
+
+def window_for(clumps, dx, margin: int = 1) -> int:
+    """Cells per axis of a window that holds every stone of ``clumps`` wherever it sits: its
+    bounding sphere about the centre of gravity, plus ``margin`` cells on each side [-]."""
+    reach = float(jnp.max(jnp.where(clumps.mask, jnp.linalg.norm(clumps.centres, axis=-1) + clumps.radii, 0.0)))
+    return int(math.ceil(2 * reach / float(dx))) + 1 + 2 * margin
+
+
+def _origin(x, dx, w):
+    """Integer index of the window's first cell per axis (the window is centred on x)."""
+    return jnp.floor(x / dx - 0.5 * w + 0.5).astype(jnp.int32)
+
+
+def _indicator(points, centres, radii, mask, h):
+    """Smooth indicator chi of the union of spheres at ``points`` (..., 3): the smoothstep
+    3 t^2 - 2 t^3 of t = clip(1/2 - phi / h, 0, 1), continuous with its first derivative, so
+    the solid fraction is C1 in the pose (a linear ramp has kinks wherever a sub-cell centre
+    enters or leaves it, and a finite difference across one differs from the gradient)."""
+    d = jnp.linalg.norm(points[..., None, :] - centres, axis=-1) - radii
+    phi = jnp.min(jnp.where(mask, d, jnp.inf), axis=-1)
+    t = jnp.clip(0.5 - phi / h, 0.0, 1.0)
+    return t * t * (3.0 - 2.0 * t)
+
+
+def stone_windows(coupling: Coupling, body, clumps, dx):
+    """Per stone: window origins (B, 3) int32 and the cell solid fractions (B, w, w, w)."""
+    w, n = coupling.window, coupling.subcells
+    centres = sphere_positions(body, clumps.centres)           # (B, S, 3)
+    origin = _origin(body.x, dx, w)                            # (B, 3)
+    sub = (jnp.arange(w * n) + 0.5) / n                        # sub-cell centres in cells
+    h = dx / n
+
+    def one(o, c, r, m, volume):
+        axes = [(o[a] + sub) * dx for a in range(3)]
+        p = jnp.stack(jnp.meshgrid(*axes, indexing="ij"), axis=-1)        # (wn, wn, wn, 3)
+        chi = _indicator(p, c, r, m, h)
+        a = chi.reshape(w, n, w, n, w, n).mean(axis=(1, 3, 5))
+        # the stone's own volume exactly (the one its mass and buoyancy must share): the
+        # interface cells take a + lam a (1 - a), which keeps a in [0, 1] and smooth in the pose
+        edge = jnp.sum(a * (1.0 - a))
+        lam = (volume / dx ** 3 - jnp.sum(a)) / jnp.where(edge > 0, edge, 1.0)
+        return a + jnp.clip(lam, -1.0, 1.0) * a * (1.0 - a)
+
+    return origin, jax.vmap(one)(origin, centres, clumps.radii, clumps.mask, clumps.volume)
+
+
+def _scatter(field_shape, kinds, origin, block, offset_shape=None):
+    """Add per-stone blocks (B, wx, wy, wz) at ``origin`` (B, 3) into a zero array of
+    ``field_shape``: periodic axes wrap, bounded axes drop what falls outside."""
+    b = block.shape[0]
+    idx = []
+    for a in range(3):
+        i = origin[:, a][:, None] + jnp.arange(block.shape[1 + a])[None, :]      # (B, wa)
+        n = field_shape[a]
+        if kinds[a][0] == PERIODIC:
+            i = jnp.mod(i, n)
+        else:
+            i = jnp.where((i >= 0) & (i < n), i, n)                              # n: dropped
+        idx.append(i)
+    ii = idx[0][:, :, None, None]
+    jj = idx[1][:, None, :, None]
+    kk = idx[2][:, None, None, :]
+    full = jnp.broadcast_shapes(ii.shape, jj.shape, kk.shape)
+    ii, jj, kk = (jnp.broadcast_to(v, full) for v in (ii, jj, kk))
+    out = jnp.zeros(field_shape, block.dtype)
+    return out.at[ii.reshape(b, -1), jj.reshape(b, -1), kk.reshape(b, -1)].add(block.reshape(b, -1), mode="drop")
+
+
+def solid_fraction(config, coupling: Coupling, body, clumps, dx):
+    """The cell solid fraction a of all stones (clipped to 1 where stones overlap) and the
+    per-stone windows (origin, cell fractions)."""
+    origin, cells = stone_windows(coupling, body, clumps, dx)
+    a = _scatter(config.shape, config.boundaries, origin, cells)
+    return jnp.minimum(a, 1.0), (origin, cells)
+
+
+def _face_blocks(cells, comp):
+    """Per-stone face fractions along ``comp``: the mean of the two cells beside each face,
+    (B, ..., w + 1 along comp, ...), zero outside the window."""
+    pad = [(0, 0)] * 4
+    pad[1 + comp] = (1, 1)
+    c = jnp.pad(cells, pad)
+    n = c.shape[1 + comp]
+    lo = jax.lax.slice_in_dim(c, 0, n - 1, axis=1 + comp)
+    hi = jax.lax.slice_in_dim(c, 1, n, axis=1 + comp)
+    return 0.5 * (lo + hi)
+
+
+def _face_positions(origin, shape, comp, dx):
+    """World coordinates (B, wx, wy, wz, 3) of a stone's window faces of ``comp``."""
+    axes = []
+    for a in range(3):
+        k = jnp.arange(shape[a])
+        base = origin[:, a][:, None] + k[None, :]
+        axes.append((base if a == comp else base + 0.5) * dx)
+    x = axes[0][:, :, None, None]
+    y = axes[1][:, None, :, None]
+    z = axes[2][:, None, None, :]
+    full = (origin.shape[0],) + tuple(shape)
+    return jnp.stack([jnp.broadcast_to(v, full) for v in (x, y, z)], axis=-1)
+
+
+def face_terms(config, body, windows, dx):
+    """Per component c: the face solid fraction a_f and the solid momentum a_f u_s,c summed
+    over stones on the stored faces, and the per-stone face blocks with their positions (for
+    the force integral). Face j of a window along c is the lower face of cell origin + j,
+    which is the stored face index origin + j."""
+    origin, cells = windows
+    w_world = quat_rotate(body.q, body.omega)                  # (B, 3)
+    out = []
+    for c in range(3):
+        blocks = _face_blocks(cells, c)                        # (B, ...)
+        xf = _face_positions(origin, blocks.shape[1:], c, dx)
+        r = xf - body.x[:, None, None, None, :]
+        us = body.v[:, c][:, None, None, None] + jnp.cross(w_world[:, None, None, None, :], r)[..., c]
+        shape = config.face_shape(c)
+        a_f = _scatter(shape, config.boundaries, origin, blocks)
+        mom = _scatter(shape, config.boundaries, origin, blocks * us)
+        out.append((a_f, mom, blocks, xf))
+    return out
+
+
+def blend(u_star, faces, rho_s, rho_fluid_faces):
+    """(5) on every face: the predicted velocity pulled to the rigid velocity by a_f."""
+    u = []
+    for c in range(3):
+        a_f, mom, _, _ = faces[c]
+        a_f = jnp.minimum(a_f, 1.0)
+        rf = rho_fluid_faces[c]
+        u.append((rho_s * mom + (1.0 - a_f) * rf * u_star[c]) / (a_f * rho_s + (1.0 - a_f) * rf))
+    return tuple(u)
+
+
+def _gather(field, kinds, origin, shape):
+    """The per-stone windows (B, *shape) of a field at ``origin`` (periodic wrap; zero where
+    a bounded axis is left)."""
+    idx, ok = [], []
+    for a in range(3):
+        i = origin[:, a][:, None] + jnp.arange(shape[a])[None, :]
+        n = field.shape[a]
+        if kinds[a][0] == PERIODIC:
+            i, inside = jnp.mod(i, n), jnp.ones(i.shape, bool)
+        else:
+            inside = (i >= 0) & (i < n)
+            i = jnp.clip(i, 0, n - 1)
+        idx.append(i)
+        ok.append(inside)
+    ii, jj, kk = idx[0][:, :, None, None], idx[1][:, None, :, None], idx[2][:, None, None, :]
+    inside = ok[0][:, :, None, None] & ok[1][:, None, :, None] & ok[2][:, None, None, :]
+    return jnp.where(inside, field[ii, jj, kk], 0.0)
+
+
+def fluid_force(config, body, windows, faces, force_density, dx):
+    """(10)-(11): force [N] and torque about the centre of gravity [N m] per stone, (B, 3)
+    each, from the force density per unit volume on the faces of each component [N/m^3]."""
+    origin, _ = windows
+    vol = dx ** 3
+    F = []
+    torque = jnp.zeros_like(body.x)
+    for c in range(3):
+        _, _, blocks, xf = faces[c]
+        fd = _gather(force_density[c], config.boundaries, origin, blocks.shape[1:])
+        wf = blocks * fd * vol                                   # force on each face's share
+        F.append(jnp.sum(wf, axis=(1, 2, 3)))
+        r = xf - body.x[:, None, None, None, :]
+        # (r x e_c) f_c = r x (f_c e_c)
+        e = jnp.zeros(3, r.dtype).at[c].set(1.0)
+        torque = torque + jnp.sum(jnp.cross(r, e) * wf[..., None], axis=(1, 2, 3))
+    return jnp.stack(F, axis=-1), torque
+
+
+def check_stones_in_domain(config, params, stones):
+    """Host checks before any compute: the window holds every stone, no stone is smaller
+    than a cell (D/dx >= 1), and every stone lies inside the bounded extent of the domain."""
+    clumps = params.stones.clumps
+    dx = float(params.dx)
+    need = window_for(clumps, dx)
+    if config.coupling.window < need:
+        raise ValueError(f"Coupling.window = {config.coupling.window}: the largest stone needs a window of at "
+                         f"least {need} cells at dx = {dx:g} m (coupling.window_for)")
+    d = np.asarray(clumps.diameter)
+    small = np.nonzero(d / dx < 1)[0]
+    if small.size:
+        k = int(small[0])
+        raise ValueError(f"stone {k}: nominal diameter {d[k]:.4g} m is below the cell size dx = {dx:g} m "
+                         f"(D/dx = {d[k] / dx:.3g}); the solid fraction needs D/dx >= 1")
+    x = np.asarray(sphere_positions(stones.body, clumps.centres))
+    r = np.asarray(clumps.radii)
+    m = np.asarray(clumps.mask)
+    for a in range(3):
+        if config.boundaries[a][0] == PERIODIC:
+            continue
+        length = config.shape[a] * dx
+        lo = np.where(m, x[..., a] - r, np.inf).min(axis=1)
+        hi = np.where(m, x[..., a] + r, -np.inf).max(axis=1)
+        bad = np.nonzero((lo < 0) | (hi > length))[0]
+        if bad.size:
+            k = int(bad[0])
+            raise ValueError(f"stone {k}: reaches {'xyz'[a]} in [{lo[k]:.4g}, {hi[k]:.4g}] m, outside the domain "
+                             f"[0, {length:.4g}] m along {'xyz'[a]} (body.x = {np.asarray(stones.body.x[k]).tolist()})")

@@ -1,0 +1,135 @@
+"""Fluid-stone coupling: solid fraction from sub-cells, the blend (5), the fluid force and
+torque (10)-(11): Archimedes for a held sphere and clump, a neutrally buoyant sphere at rest,
+bad input."""
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import stonejax as sj
+from stonejax import coupling
+from stonejax.state import init_state
+from stonejax.step import make_step
+from stonejax.stones import contact as ct
+from stonejax.stones import dem, rigid, shapes
+
+WALLS = (("no_slip", "no_slip"),) * 3
+RHO, G = 1000.0, 9.81
+
+
+def _scene(shape, x, *, n=24, dx=0.005, rho_s=2650.0, move=False, subcells=4, dt=1e-3):
+    clumps = shapes.pad_shapes([shape], rho_s=rho_s)
+    L = n * dx
+    dcfg = dem.DEMConfig(n_stones=1, capacity=clumps.capacity, lo=(0, 0, 0), hi=(L, L, L), cell=L / 2, skin=0.002,
+                         max_neighbors=0)
+    cfg = sj.Config(shape=(n, n, n), boundaries=WALLS, stones=dcfg, move_stones=move,
+                    coupling=coupling.Coupling(subcells=subcells, window=coupling.window_for(clumps, dx)))
+    dp = dem.DEMParams(contact=ct.contact_params(), clumps=clumps, gravity=jnp.array([0.0, 0.0, -G]))
+    params = sj.make_params(cfg, dx=dx, dt=dt, rho=RHO, rho_s=rho_s, stones=dp)
+    ds = dem.init_state(dcfg, dp, rigid.init_body(np.asarray([x])))
+    z = (np.arange(n) + 0.5) * dx
+    hydrostatic = np.broadcast_to(RHO * G * (L - z), (n, n, n))   # the water starts at rest in balance
+    return cfg, params, init_state(cfg, params, pressure=hydrostatic, stones=ds)
+
+
+def _run(cfg, params, st, n_steps):
+    step = make_step(cfg)
+    return jax.jit(lambda s: jax.lax.scan(lambda c, _: (step(c, params), None), s, None, length=n_steps)[0])(st)
+
+
+SPHERE = shapes.from_spheres([((0.0, 0.0, 0.0), 0.02)])
+
+
+@pytest.mark.parametrize("name", ["sphere", "clump"])
+def test_archimedes_for_a_held_stone(name):
+    """Still water around a stone held fixed: F_z = rho_w g V within 1 %, no horizontal force."""
+    shape = SPHERE if name == "sphere" else shapes.library(0.04)["compact"]
+    c = 0.06
+    cfg, params, st = _scene(shape, (c + 0.0013, c - 0.0007, c + 0.0004))
+    s = _run(cfg, params, st, 20)
+    F, N = (np.asarray(v[0]) for v in s.fluid_force)
+    V = float(params.stones.clumps.volume[0])
+    buoyancy = RHO * G * V
+    assert int(s.errors) == 0
+    assert F[2] == pytest.approx(buoyancy, rel=1e-2)
+    assert np.all(np.abs(F[:2]) <= 1e-5 * buoyancy)
+    # the torque is the first moment of the discrete solid about the centre of gravity:
+    # small against buoyancy times the diameter, and zero where the stone sits symmetrically
+    assert np.all(np.abs(N) <= 2e-3 * buoyancy * 0.04)
+    max_u = max(float(jnp.max(jnp.abs(u))) for u in s.u)
+    assert max_u < 1e-4                                     # the water stays at rest
+
+
+def test_held_sphere_at_a_symmetric_position_has_no_torque():
+    cfg, params, st = _scene(SPHERE, (0.0625, 0.0625, 0.0625))
+    s = _run(cfg, params, st, 10)
+    F, N = (np.asarray(v[0]) for v in s.fluid_force)
+    buoyancy = RHO * G * float(params.stones.clumps.volume[0])
+    assert np.all(np.abs(F[:2]) <= 1e-9 * buoyancy)
+    assert np.all(np.abs(N) <= 1e-9 * buoyancy * 0.04)
+
+
+def test_solid_fraction_volume_and_smoothness():
+    """sum a dV = the stone's volume (to round-off) and a within [0, 1]; a is continuously
+    differentiable in the pose: its derivative in x equals a central difference."""
+    cfg, params, st = _scene(SPHERE, (0.0613, 0.0593, 0.0604))
+    V = float(params.stones.clumps.volume[0])
+    assert float(jnp.sum(st.a)) * 0.005 ** 3 == pytest.approx(V, rel=1e-12)
+    assert 0.0 <= float(jnp.min(st.a)) and float(jnp.max(st.a)) <= 1.0
+    clumps = params.stones.clumps
+
+    def first_moment(x0):
+        body = rigid.Body(x=x0[None], v=jnp.zeros((1, 3)), q=jnp.asarray([[1.0, 0, 0, 0]]), omega=jnp.zeros((1, 3)))
+        a, _ = coupling.solid_fraction(cfg, cfg.coupling, body, clumps, params.dx)
+        xc = (jnp.arange(cfg.shape[0]) + 0.5) * params.dx
+        return jnp.sum(a * xc[:, None, None])
+
+    x0 = jnp.asarray([0.0613, 0.0593, 0.0604])
+    g = float(jax.grad(first_moment)(x0)[0])
+    e = jnp.asarray([1e-6, 0, 0])
+    fd = (float(first_moment(x0 + e)) - float(first_moment(x0 - e))) / 2e-6
+    assert g == pytest.approx(fd, rel=1e-4)
+    # d/dx of sum a x is sum a in the continuum; sampling by 4 sub-cells a cell aliases it by
+    # 1.8 % at this pose (the ramp is one sub-cell wide)
+    assert g == pytest.approx(V / 0.005 ** 3, rel=2.5e-2)
+
+
+def test_neutrally_buoyant_sphere_stays_put():
+    x0 = np.array([0.0613, 0.0593, 0.0604])
+    cfg, params, st = _scene(SPHERE, x0, rho_s=RHO, move=True, dt=0.01)
+    s = _run(cfg, params, st, 100)                            # 1 s
+    assert int(s.errors) == 0
+    assert float(jnp.max(jnp.abs(s.stones.body.x[0] - x0))) <= 1e-3 * 0.04
+
+
+def test_heavy_sphere_sinks_and_light_one_rises():
+    x0 = np.array([0.06, 0.06, 0.06])
+    out = {}
+    for rho_s in (1500.0, 700.0):
+        cfg, params, st = _scene(SPHERE, x0, rho_s=rho_s, move=True, dt=2e-3)
+        s = _run(cfg, params, st, 5)
+        out[rho_s] = float(s.stones.body.v[0, 2])
+        # early on the drag is negligible: dv/dt = g (rho_s - rho_w) / (rho_s + C_m rho_w), C_m = 1/2
+        t = 5 * 2e-3
+        expected = -G * (rho_s - RHO) / (rho_s + 0.5 * RHO) * t
+        assert out[rho_s] == pytest.approx(expected, rel=0.15)
+    assert out[1500.0] < 0 < out[700.0]
+
+
+def test_bad_stone_input_is_refused():
+    with pytest.raises(ValueError, match=r"stone 0: reaches x"):
+        _scene(SPHERE, (0.005, 0.06, 0.06))
+    with pytest.raises(ValueError, match=r"Coupling.subcells = 0"):
+        coupling.Coupling(subcells=0)
+    tiny = shapes.from_spheres([((0.0, 0.0, 0.0), 0.001)])
+    with pytest.raises(ValueError, match=r"stone 0: nominal diameter .* below the cell size"):
+        _scene(tiny, (0.06, 0.06, 0.06))
+    clumps = shapes.pad_shapes([SPHERE])
+    dcfg = dem.DEMConfig(n_stones=1, capacity=1, lo=(0, 0, 0), hi=(0.12, 0.12, 0.12), cell=0.06, skin=0.002,
+                         max_neighbors=0)
+    cfg = sj.Config(shape=(24, 24, 24), boundaries=WALLS, stones=dcfg, coupling=coupling.Coupling(window=4))
+    dp = dem.DEMParams(contact=ct.contact_params(), clumps=clumps, gravity=jnp.array([0.0, 0.0, -G]))
+    params = sj.make_params(cfg, dx=0.005, dt=1e-3, stones=dp)
+    ds = dem.init_state(dcfg, dp, rigid.init_body(np.array([[0.06, 0.06, 0.06]])))
+    with pytest.raises(ValueError, match=r"Coupling.window = 4"):
+        init_state(cfg, params, stones=ds)
