@@ -51,11 +51,12 @@ def test_archimedes_for_a_held_stone(name):
     V = float(params.stones.clumps.volume[0])
     buoyancy = RHO * G * V
     assert int(s.errors) == 0
-    assert F[2] == pytest.approx(buoyancy, rel=1e-2)
-    assert np.all(np.abs(F[:2]) <= 1e-5 * buoyancy)
-    # the torque is the first moment of the discrete solid about the centre of gravity:
-    # small against buoyancy times the diameter, and zero where the stone sits symmetrically
-    assert np.all(np.abs(N) <= 2e-3 * buoyancy * 0.04)
+    # sum a dV is the stone's volume and the start is hydrostatic: exact to round-off
+    assert F[2] == pytest.approx(buoyancy, rel=1e-9)
+    assert np.all(np.abs(F[:2]) <= 1e-12 * buoyancy)
+    # the torque is the first moment of the discrete solid about the centre of gravity
+    # (measured 1.9e-4 and 1.3e-4 of buoyancy x D here), zero where the stone sits symmetrically
+    assert np.all(np.abs(N) <= 5e-4 * buoyancy * 0.04)
     max_u = max(float(jnp.max(jnp.abs(u))) for u in s.u)
     assert max_u < 1e-4                                     # the water stays at rest
 
@@ -112,7 +113,7 @@ def test_heavy_sphere_sinks_and_light_one_rises():
         # early on the drag is negligible: dv/dt = g (rho_s - rho_w) / (rho_s + C_m rho_w), C_m = 1/2
         t = 5 * 2e-3
         expected = -G * (rho_s - RHO) / (rho_s + 0.5 * RHO) * t
-        assert out[rho_s] == pytest.approx(expected, rel=0.15)
+        assert out[rho_s] == pytest.approx(expected, rel=0.08)        # measured: 2.4 % and 6.2 %
     assert out[1500.0] < 0 < out[700.0]
 
 
