@@ -1,6 +1,8 @@
 """Fluid-stone coupling: solid fraction from sub-cells, the blend (5), the fluid force and
 torque (10)-(11): Archimedes for a held sphere and clump, a neutrally buoyant sphere at rest,
 bad input."""
+import dataclasses
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -134,3 +136,38 @@ def test_bad_stone_input_is_refused():
     ds = dem.init_state(dcfg, dp, rigid.init_body(np.array([[0.06, 0.06, 0.06]])))
     with pytest.raises(ValueError, match=r"Coupling.window = 4"):
         init_state(cfg, params, stones=ds)
+
+
+def test_settling_velocity_gradient_in_stone_density_equals_finite_differences():
+    """d v_z / d rho_s after 50 coupled steps, through the blend, the projection (its adjoint
+    solve) and the fluid force: equal to a central difference within 1e-4."""
+    from stonejax.fluid.pressure import MGPCG
+    n, dx, dt = 16, 0.005, 1e-3
+    unit = shapes.pad_shapes([SPHERE], rho_s=1.0)
+    L = n * dx
+    dcfg = dem.DEMConfig(n_stones=1, capacity=1, lo=(0, 0, 0), hi=(L, L, L), cell=L / 2, skin=0.002,
+                         max_neighbors=0)
+    cfg = sj.Config(shape=(n, n, n), boundaries=WALLS, stones=dcfg, pressure_solver=MGPCG(rtol=1e-13, max_iter=400),
+                    coupling=coupling.Coupling(subcells=2, window=coupling.window_for(unit, dx)))
+    z = (np.arange(n) + 0.5) * dx
+    hydrostatic = np.broadcast_to(RHO * G * (L - z), (n, n, n))
+
+    dp0 = dem.DEMParams(contact=ct.contact_params(), clumps=unit, gravity=jnp.array([0.0, 0.0, -G]))
+    base = sj.make_params(cfg, dx=dx, dt=dt, rho=RHO, rho_s=2000.0, stones=dp0)
+    ds = dem.init_state(dcfg, dp0, rigid.init_body(np.array([[0.0401, 0.0397, 0.0412]])))
+    st0 = init_state(cfg, base, pressure=hydrostatic, stones=ds)
+    step = make_step(cfg)
+
+    def vz(rho_s):
+        clumps = dataclasses.replace(unit, mass=rho_s * unit.mass, inertia=rho_s * unit.inertia)
+        p = dataclasses.replace(base, rho_s=rho_s, stones=dataclasses.replace(dp0, clumps=clumps))
+        s = jax.lax.scan(lambda c, _: (step(c, p), None), st0, None, length=50)[0]
+        return s.stones.body.v[0, 2]
+
+    f = jax.jit(vz)
+    rho = 2000.0
+    g = float(jax.jit(jax.grad(vz))(jnp.asarray(rho)))
+    eps = 1e-3
+    fd = (float(f(jnp.asarray(rho + eps))) - float(f(jnp.asarray(rho - eps)))) / (2 * eps)
+    assert float(f(jnp.asarray(rho))) < 0
+    assert g == pytest.approx(fd, rel=1e-4)

@@ -401,7 +401,7 @@ def init_state(config: DEMConfig, params: DEMParams, body: Body, *, check_overla
     reach = 2 * float(jnp.max(params.clumps.radii)) + config.skin
     if params.bed is not None:
         reach = max(reach, float(jnp.max(params.clumps.radii) + jnp.max(params.bed.radii)) + config.skin)
-    if config.grid.cell < reach * (1 - 1e-12):
+    if (config.pairs or params.bed is not None) and config.grid.cell < reach * (1 - 1e-12):
         raise ValueError(f"DEMConfig.cell = {config.cell!r} m: must be at least the largest interaction distance "
                          f"r_i + r_j + skin = {reach:.4g} m")
     if (params.bed is None) != (config.bed_neighbors == 0):
