@@ -171,3 +171,31 @@ def test_settling_velocity_gradient_in_stone_density_equals_finite_differences()
     fd = (float(f(jnp.asarray(rho + eps))) - float(f(jnp.asarray(rho - eps)))) / (2 * eps)
     assert float(f(jnp.asarray(rho))) < 0
     assert g == pytest.approx(fd, rel=1e-4)
+
+
+def test_neutrally_buoyant_sphere_in_shear_turns_at_half_the_shear_rate():
+    """Plane Couette flow (periodic in x and y, walls at z moving at -U and +U), shear rate
+    2 s^-1, particle Reynolds number gamma D^2 / nu = 1.6, channel height 4 D: after 0.5 s
+    (6 viscous times D^2/nu) the sphere at mid-height turns at gamma / 2 within 5 % (measured
+    0.993) and stays where it is."""
+    n, dx, D, gam, nu = 32, 0.005, 0.04, 2.0, 2e-3
+    H = n * dx
+    U = gam * H / 2
+    clumps = shapes.pad_shapes([SPHERE], rho_s=RHO)
+    dcfg = dem.DEMConfig(n_stones=1, capacity=1, lo=(0, 0, 0), hi=(H, H, H), cell=H / 2, skin=0.002,
+                         max_neighbors=0)
+    per = ("periodic", "periodic")
+    cfg = sj.Config(shape=(n, n, n), boundaries=(per, per, ("no_slip", "no_slip")), stones=dcfg,
+                    coupling=coupling.Coupling(subcells=2, window=coupling.window_for(clumps, dx)))
+    dp = dem.DEMParams(contact=ct.contact_params(), clumps=clumps, gravity=jnp.zeros(3))
+    params = sj.make_params(cfg, dx=dx, dt=0.05 * dx ** 2 / nu, rho=RHO, mu=RHO * nu, rho_s=RHO, gravity=(0, 0, 0),
+                            stones=dp, wall_velocity={"z+": (U, 0, 0), "z-": (-U, 0, 0)})
+    x0 = np.array([[H / 2, H / 2, H / 2]])
+    ds = dem.init_state(dcfg, dp, rigid.init_body(x0))
+    st = init_state(cfg, params, velocity=lambda x, y, z: (gam * (z - H / 2), 0 * x, 0 * x), stones=ds)
+    s = _run(cfg, params, st, 800)
+    w = np.asarray(rigid.quat_rotate(s.stones.body.q, s.stones.body.omega)[0])
+    assert int(s.errors) == 0
+    assert w[1] / (gam / 2) == pytest.approx(1.0, rel=5e-2)
+    assert abs(w[0]) + abs(w[2]) <= 1e-6 * gam
+    assert float(jnp.max(jnp.abs(s.stones.body.x - x0))) <= 1e-3 * D
