@@ -199,3 +199,45 @@ def test_neutrally_buoyant_sphere_in_shear_turns_at_half_the_shear_rate():
     assert w[1] / (gam / 2) == pytest.approx(1.0, rel=5e-2)
     assert abs(w[0]) + abs(w[2]) <= 1e-6 * gam
     assert float(jnp.max(jnp.abs(s.stones.body.x - x0))) <= 1e-3 * D
+
+
+def test_position_gradient_in_h_after_an_impact_on_the_bed_in_water():
+    """A stone dropped in water onto fixed bed spheres (contacts in DEM substeps inside the
+    coupled step): d z / d h after the impact equals a central difference within 1e-4."""
+    from stonejax.fluid.pressure import MGPCG
+    from stonejax.stones import neighbors
+    n, dx, dt = 16, 0.005, 5e-4
+    L = n * dx
+    stone = shapes.from_spheres([((0.0, 0.0, 0.0), 0.012)])
+    clumps = shapes.pad_shapes([stone], rho_s=2650.0)
+    bed_c = jnp.asarray([[0.04, 0.04, 0.0], [0.052, 0.04, 0.002], [0.046, 0.05, 0.001]])
+    bed_r = jnp.asarray([0.01, 0.01, 0.01])
+    dcfg = dem.DEMConfig(n_stones=1, capacity=1, lo=(0, 0, -0.02), hi=(L, L, L), cell=0.04, skin=0.002,
+                         law="linear", max_neighbors=0, bed_neighbors=3, cell_capacity=4, impact_speed=1.0)
+    bed = neighbors.bed_table(dcfg.grid, bed_c, bed_r)
+    dp = dem.DEMParams(contact=ct.contact_params(E=1e7, h=0.3, mu=0.4, e_n=1.0), clumps=clumps,
+                       gravity=jnp.array([0.0, 0.0, -G]), bed=bed)
+    dcfg = dataclasses.replace(dcfg, n_sub=dem.substeps_for(dcfg, dp, dt))
+    cfg = sj.Config(shape=(n, n, n), boundaries=WALLS, stones=dcfg, pressure_solver=MGPCG(rtol=1e-13, max_iter=400),
+                    coupling=coupling.Coupling(subcells=2, window=coupling.window_for(clumps, dx)))
+    params = sj.make_params(cfg, dx=dx, dt=dt, rho=RHO, rho_s=2650.0, stones=dp)
+    ds = dem.init_state(dcfg, dp, rigid.init_body(np.array([[0.045, 0.043, 0.0235]]), v=np.array([[0.0, 0.0, -0.3]])))
+    z = (np.arange(n) + 0.5) * dx
+    st0 = init_state(cfg, params, pressure=np.broadcast_to(RHO * G * (L - z), (n, n, n)), stones=ds)
+    step = make_step(cfg)
+
+    def final(h):
+        c = dataclasses.replace(dp.contact, h=h)
+        p = dataclasses.replace(params, stones=dataclasses.replace(dp, contact=c))
+        s = jax.lax.scan(lambda c_, _: (step(c_, p), None), st0, None, length=30)[0]
+        return s.stones.body.x[0], s.errors
+
+    f = jax.jit(final)
+    x, err = f(jnp.asarray(0.3))
+    assert int(err) == 0
+    assert float(x[2]) > 0.0205                                  # it hit the bed and stays above it
+    g = float(jax.jit(jax.grad(lambda h: final(h)[0][2]))(jnp.asarray(0.3)))
+    eps = 1e-5
+    fd = (float(f(jnp.asarray(0.3 + eps))[0][2]) - float(f(jnp.asarray(0.3 - eps))[0][2])) / (2 * eps)
+    assert abs(g) > 0
+    assert g == pytest.approx(fd, rel=1e-4)
