@@ -61,7 +61,7 @@ def window_for(clumps, dx, margin: int = 1) -> int:
     """Cells per axis of a window that holds every stone of ``clumps`` wherever it sits: its
     bounding sphere about the centre of gravity, plus ``margin`` cells on each side [-]."""
     reach = float(jnp.max(jnp.where(clumps.mask, jnp.linalg.norm(clumps.centres, axis=-1) + clumps.radii, 0.0)))
-    return int(math.ceil(2 * reach / float(dx))) + 1 + 2 * margin
+    return math.ceil(2 * reach / float(dx)) + 1 + 2 * margin
 
 
 def _origin(x, dx, w):
@@ -102,7 +102,7 @@ def stone_windows(coupling: Coupling, body, clumps, dx):
     return origin, jax.vmap(one)(origin, centres, clumps.radii, clumps.mask, clumps.volume)
 
 
-def _scatter(field_shape, kinds, origin, block, offset_shape=None):
+def _scatter(field_shape, kinds, origin, block):
     """Add per-stone blocks (B, wx, wy, wz) at ``origin`` (B, 3) into a zero array of
     ``field_shape``: periodic axes wrap, bounded axes drop what falls outside."""
     b = block.shape[0]
