@@ -44,17 +44,27 @@ from .stones.rigid import quat_rotate, sphere_positions
 
 @dataclasses.dataclass(frozen=True)
 class Coupling:
-    """Static choices of the coupling: ``subcells`` n per cell edge (>= 1) and the stone
-    window in cells per axis (>= 2)."""
+    """Static choices of the coupling: ``subcells`` n per cell edge (>= 1), the stone
+    window in cells per axis (>= 2), and ``min_density_ratio``: a stone whose density is
+    below this fraction of the water's sets the LIGHT_STONE error bit.
+
+    The limit is measured (README): the fluid force is explicit in the stone's update, so
+    the first step after release has no added mass (its acceleration errs by rho_w / (2 rho_s));
+    the added mass arrives over the next steps, monotonically down to rho_s / rho_w = 0.25,
+    with an oscillating velocity at 0.15 and below."""
 
     subcells: int = 2
     window: int = 4
+    min_density_ratio: float = 0.2
 
     def __post_init__(self):
         for name, low in (("subcells", 1), ("window", 2)):
             v = getattr(self, name)
             if not (isinstance(v, (int, np.integer)) and not isinstance(v, bool) and v >= low):
                 raise ValueError(f"Coupling.{name} = {v!r}: must be an integer >= {low}")
+        r = self.min_density_ratio
+        if not (isinstance(r, (int, float)) and math.isfinite(r) and r >= 0):
+            raise ValueError(f"Coupling.min_density_ratio = {r!r}: must be a number >= 0")
 
 
 def window_for(clumps, dx, margin: int = 1) -> int:

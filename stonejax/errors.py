@@ -18,6 +18,7 @@ NAN = 1 << 3
 DEM_DT = 1 << 4
 NEIGHBOR_OVERFLOW = 1 << 5
 STONE_LEFT_DOMAIN = 1 << 6
+LIGHT_STONE = 1 << 7
 
 _MESSAGES = {
     CFL: ("advective CFL number above the configured limit (Config.cfl_max)",
@@ -36,6 +37,9 @@ _MESSAGES = {
                         "stones.dem.run grows the capacities and reruns the chunk; or size them with "
                         "stones.dem.fit_config"),
     STONE_LEFT_DOMAIN: ("a stone left the domain", "enlarge the domain or retire stones at the outlet"),
+    LIGHT_STONE: ("a stone lighter than Coupling.min_density_ratio times the water: the explicit fluid "
+                  "force makes its velocity oscillate after release (README, light stones)",
+                  "model it as a heavier stone, or lower Coupling.min_density_ratio knowingly"),
 }
 
 

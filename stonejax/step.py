@@ -98,6 +98,9 @@ def make_step(config):
                     | jnp.where(finite, 0, errors.NAN)).astype(jnp.int32)
             if advance is not None:
                 bits = bits | stone_state.errors.astype(jnp.int32)
+                density = params.stones.clumps.mass / params.stones.clumps.volume
+                light = jnp.any(density < config.coupling.min_density_ratio * params.rho_l)
+                bits = bits | jnp.where(light, errors.LIGHT_STONE, 0).astype(jnp.int32)
             first = (state.errors == 0) & (bits != 0)
         return State(
             u=u, p=state.p + phi, h_prev=h, a=a, f=f, t=state.t + params.dt, step=state.step + 1,

@@ -241,3 +241,25 @@ def test_position_gradient_in_h_after_an_impact_on_the_bed_in_water():
     fd = (float(f(jnp.asarray(0.3 + eps))[0][2]) - float(f(jnp.asarray(0.3 - eps))[0][2])) / (2 * eps)
     assert abs(g) > 0
     assert g == pytest.approx(fd, rel=1e-4)
+
+
+def test_light_stone_limit_sets_its_error_bit():
+    """Released light spheres: the first step has no added mass (error rho_w / (2 rho_s)),
+    the velocity then approaches the physical one monotonically at rho_s / rho_w = 0.5 and
+    oscillates at 0.1, below the limit, where the step sets LIGHT_STONE."""
+    from stonejax import errors
+    from stonejax.step import make_step as mk
+    out = {}
+    for ratio in (0.5, 0.1):
+        cfg, params, st = _scene(SPHERE, (0.06, 0.06, 0.05), rho_s=RHO * ratio, move=True, dt=5e-4)
+        step = jax.jit(mk(cfg))
+        vs = []
+        for _ in range(10):
+            st = step(st, params)
+            vs.append(float(st.stones.body.v[0, 2]))
+        first = -G * (ratio - 1) / (ratio + 0.5) * 5e-4
+        assert vs[0] / first - 1 == pytest.approx(0.5 / ratio, rel=0.02)
+        turns = int(np.sum(np.diff(np.sign(np.diff(vs))) != 0))
+        out[ratio] = (turns, int(st.errors))
+    assert out[0.5] == (0, 0)
+    assert out[0.1][0] >= 2 and out[0.1][1] & errors.LIGHT_STONE

@@ -66,7 +66,6 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-_TINY = 1e-30
 
 
 class ContactParams(eqx.Module):
