@@ -22,12 +22,17 @@ face. The blend (5) of the predicted velocity u* on a face is
 
 rho_fl the fluid density there (water, or the water-air mixture of (4)).
 
-Force and torque (10)-(11): F = sum over faces of a_f (-dP/dx_c + f_visc,c) dx^3 per
+Force and torque (10)-(11): F = sum over faces of (a_f (-dP/dx_c) + s_f f_visc,c) dx^3 per
 component c, with P the pressure after the projection and f_visc = rho (nu + nu_t) lap u the
-viscous force density of the predictor; N = sum a_f (x_f - x_G) x (that force), each product
+viscous force density of the predictor; N = sum (x_f - x_G) x (that force), each product
 taken on the faces of its own component. For still water P is hydrostatic outside the stone,
 and the a-weighted sum of -grad P is the integral of P n over the diffuse surface: Archimedes'
-rho_w g V.
+rho_w g V. The viscous term is weighted by s, the fraction of the stone grown by
+``Coupling.viscous_shell`` cells (one by default): in the sharp limit the integral of
+div(tau) over the stone is the stress tau . n on its fluid side, and the rigid inside carries
+none, so an a-weighted sum, whose ramp straddles the surface, sees about half of it (a sphere
+settling at Re 10 then fell 31 % too fast; with the shell it is within 1 % of Schiller-Naumann
+in a box 6 D wide).
 """
 from __future__ import annotations
 
@@ -56,18 +61,20 @@ class Coupling:
     subcells: int = 2
     window: int = 4
     min_density_ratio: float = 0.2
+    viscous_shell: float = 1.0
 
     def __post_init__(self):
         for name, low in (("subcells", 1), ("window", 2)):
             v = getattr(self, name)
             if not (isinstance(v, (int, np.integer)) and not isinstance(v, bool) and v >= low):
                 raise ValueError(f"Coupling.{name} = {v!r}: must be an integer >= {low}")
-        r = self.min_density_ratio
-        if not (isinstance(r, (int, float)) and math.isfinite(r) and r >= 0):
-            raise ValueError(f"Coupling.min_density_ratio = {r!r}: must be a number >= 0")
+        for name in ("min_density_ratio", "viscous_shell"):
+            r = getattr(self, name)
+            if not (isinstance(r, (int, float)) and math.isfinite(r) and r >= 0):
+                raise ValueError(f"Coupling.{name} = {r!r}: must be a number >= 0")
 
 
-def window_for(clumps, dx, margin: int = 1) -> int:
+def window_for(clumps, dx, margin: int = 2) -> int:
     """Cells per axis of a window that holds every stone of ``clumps`` wherever it sits: its
     bounding sphere about the centre of gravity, plus ``margin`` cells on each side [-]."""
     reach = float(jnp.max(jnp.where(clumps.mask, jnp.linalg.norm(clumps.centres, axis=-1) + clumps.radii, 0.0)))
@@ -79,19 +86,21 @@ def _origin(x, dx, w):
     return jnp.floor(x / dx - 0.5 * w + 0.5).astype(jnp.int32)
 
 
-def _indicator(points, centres, radii, mask, h):
+def _indicator(points, centres, radii, mask, h, shift=0.0):
     """Smooth indicator chi of the union of spheres at ``points`` (..., 3): the smoothstep
     3 t^2 - 2 t^3 of t = clip(1/2 - phi / h, 0, 1), continuous with its first derivative, so
     the solid fraction is C1 in the pose (a linear ramp has kinks wherever a sub-cell centre
     enters or leaves it, and a finite difference across one differs from the gradient)."""
     d = jnp.linalg.norm(points[..., None, :] - centres, axis=-1) - radii
-    phi = jnp.min(jnp.where(mask, d, jnp.inf), axis=-1)
+    phi = jnp.min(jnp.where(mask, d, jnp.inf), axis=-1) - shift
     t = jnp.clip(0.5 - phi / h, 0.0, 1.0)
     return t * t * (3.0 - 2.0 * t)
 
 
 def stone_windows(coupling: Coupling, body, clumps, dx):
-    """Per stone: window origins (B, 3) int32 and the cell solid fractions (B, w, w, w)."""
+    """Per stone: window origins (B, 3) int32, the cell solid fractions (B, w, w, w), and
+    the fractions of the stone grown by ``Coupling.viscous_shell`` cells (the weight of the
+    viscous force, module docstring)."""
     w, n = coupling.window, coupling.subcells
     centres = sphere_positions(body, clumps.centres)           # (B, S, 3)
     origin = _origin(body.x, dx, w)                            # (B, 3)
@@ -107,9 +116,14 @@ def stone_windows(coupling: Coupling, body, clumps, dx):
         # interface cells take a + lam a (1 - a), which keeps a in [0, 1] and smooth in the pose
         edge = jnp.sum(a * (1.0 - a))
         lam = (volume / dx ** 3 - jnp.sum(a)) / jnp.where(edge > 0, edge, 1.0)
-        return a + jnp.clip(lam, -1.0, 1.0) * a * (1.0 - a)
+        a = a + jnp.clip(lam, -1.0, 1.0) * a * (1.0 - a)
+        if coupling.viscous_shell == 0:
+            return a, a
+        grown = _indicator(p, c, r, m, h, shift=coupling.viscous_shell * dx)
+        return a, grown.reshape(w, n, w, n, w, n).mean(axis=(1, 3, 5))
 
-    return origin, jax.vmap(one)(origin, centres, clumps.radii, clumps.mask, clumps.volume)
+    cells, shell = jax.vmap(one)(origin, centres, clumps.radii, clumps.mask, clumps.volume)
+    return origin, cells, shell
 
 
 def _scatter(field_shape, kinds, origin, block):
@@ -137,9 +151,9 @@ def _scatter(field_shape, kinds, origin, block):
 def solid_fraction(config, coupling: Coupling, body, clumps, dx):
     """The cell solid fraction a of all stones (clipped to 1 where stones overlap) and the
     per-stone windows (origin, cell fractions)."""
-    origin, cells = stone_windows(coupling, body, clumps, dx)
+    origin, cells, shell = stone_windows(coupling, body, clumps, dx)
     a = _scatter(config.shape, config.boundaries, origin, cells)
-    return jnp.minimum(a, 1.0), (origin, cells)
+    return jnp.minimum(a, 1.0), (origin, cells, shell)
 
 
 def _face_blocks(cells, comp):
@@ -173,7 +187,7 @@ def face_terms(config, body, windows, dx):
     over stones on the stored faces, and the per-stone face blocks with their positions (for
     the force integral). Face j of a window along c is the lower face of cell origin + j,
     which is the stored face index origin + j."""
-    origin, cells = windows
+    origin, cells, shell = windows
     w_world = quat_rotate(body.q, body.omega)                  # (B, 3)
     out = []
     for c in range(3):
@@ -184,7 +198,7 @@ def face_terms(config, body, windows, dx):
         shape = config.face_shape(c)
         a_f = _scatter(shape, config.boundaries, origin, blocks)
         mom = _scatter(shape, config.boundaries, origin, blocks * us)
-        out.append((a_f, mom, blocks, xf))
+        out.append((a_f, mom, blocks, xf, _face_blocks(shell, c)))
     return out
 
 
@@ -192,7 +206,7 @@ def blend(u_star, faces, rho_s, rho_fluid_faces):
     """(5) on every face: the predicted velocity pulled to the rigid velocity by a_f."""
     u = []
     for c in range(3):
-        a_f, mom, _, _ = faces[c]
+        a_f, mom = faces[c][:2]
         a_f = jnp.minimum(a_f, 1.0)
         rf = rho_fluid_faces[c]
         u.append((rho_s * mom + (1.0 - a_f) * rf * u_star[c]) / (a_f * rho_s + (1.0 - a_f) * rf))
@@ -218,17 +232,20 @@ def _gather(field, kinds, origin, shape):
     return jnp.where(inside, field[ii, jj, kk], 0.0)
 
 
-def fluid_force(config, body, windows, faces, force_density, dx):
+def fluid_force(config, body, windows, faces, pressure_density, viscous_density, dx):
     """(10)-(11): force [N] and torque about the centre of gravity [N m] per stone, (B, 3)
-    each, from the force density per unit volume on the faces of each component [N/m^3]."""
-    origin, _ = windows
+    each, from the pressure force density -grad P (weighted by the solid fraction) and the
+    viscous force density rho (nu + nu_t) lap u (weighted by the grown stone) on the faces of
+    each component [N/m^3]."""
+    origin = windows[0]
     vol = dx ** 3
     F = []
     torque = jnp.zeros_like(body.x)
     for c in range(3):
-        _, _, blocks, xf = faces[c]
-        fd = _gather(force_density[c], config.boundaries, origin, blocks.shape[1:])
-        wf = blocks * fd * vol                                   # force on each face's share
+        _, _, blocks, xf, shell = faces[c]
+        fp = _gather(pressure_density[c], config.boundaries, origin, blocks.shape[1:])
+        fv = _gather(viscous_density[c], config.boundaries, origin, blocks.shape[1:])
+        wf = (blocks * fp + shell * fv) * vol                    # force on each face's share
         F.append(jnp.sum(wf, axis=(1, 2, 3)))
         r = xf - body.x[:, None, None, None, :]
         # (r x e_c) f_c = r x (f_c e_c)

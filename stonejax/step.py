@@ -78,8 +78,9 @@ def make_step(config):
         if stones:
             with jax.named_scope("fluid_force"):
                 gp = gradient(state.p + phi, kinds, params.dx)
-                density = tuple(-gp[c] - params.pressure_gradient[c] + rho_pf[c] * visc[c] for c in range(3))
-                fluid_force = coupling.fluid_force(config, body, windows, faces, density, params.dx)
+                pressure = tuple(-gp[c] - params.pressure_gradient[c] for c in range(3))
+                viscous = tuple(rho_pf[c] * visc[c] for c in range(3))
+                fluid_force = coupling.fluid_force(config, body, windows, faces, pressure, viscous, params.dx)
             if advance is not None:
                 stone_state = advance(state.stones, params.stones, params.dt, *fluid_force)
         f = state.f
