@@ -10,7 +10,8 @@ phi the signed distance to the union of the stone's spheres and h = dx / n the s
 a smoothstep ramp one sub-cell wide, so a is continuously differentiable in the stone's pose
 and gradients flow from the pose into the flow (a 0/1 count has none). a of a cell is the mean of
 chi over its sub-cells. Only cells near a stone are visited: each stone owns a cubic window
-of ``Coupling.window`` cells per axis around its centre (its bounding sphere plus a cell),
+of ``Coupling.window`` cells per axis around its centre (its bounding sphere plus two cells,
+room for the viscous shell below),
 evaluated as one dense block and added into the grid, so a stone costs window^3 n^3 sphere
 distances whatever the size of the domain.
 
