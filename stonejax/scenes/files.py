@@ -1,0 +1,159 @@
+"""Scenes of one stone in water read from TOML files: the grid, the fluid of (2)-(4), one
+stone moved by (8)-(9) and coupled by (5), (7), (10)-(11), and the run length.
+
+A scene file has the tables [scene] (name, description), [grid] (cells, dx [m], boundaries:
+"closed" for six no-slip walls or "shear" for periodic x and y between no-slip z walls that
+move at -U and +U), [fluid] (density [kg/m^3], viscosity: dynamic [Pa s], gravity [m/s^2],
+shear_rate [1/s] for "shear"), [stone] (shape: a library name, diameter: nominal [m],
+density [kg/m^3], position [m], velocity [m/s], held: true to hold it, subcells) and [run]
+(dt [s], steps). Every value is checked before anything is built: a bad one is refused with
+the file, the table, the key, the value and the valid range; an unknown key is refused too.
+
+Built-in scenes (``builtin()``): held_stone, settling_sphere, shear_sphere.
+"""
+from __future__ import annotations
+
+import importlib.resources
+import math
+import pathlib
+
+import jax.numpy as jnp
+import numpy as np
+import tomllib
+
+_SCHEMA = {
+    "scene": {"name": (str, None, ""), "description": (str, None, "")},
+    "grid": {"cells": ("cells", None, None), "dx": (float, "> 0", None), "boundaries": (str, ("closed", "shear"), "closed")},
+    "fluid": {"density": (float, "> 0", 1000.0), "viscosity": (float, "> 0", 8.9e-4),
+              "gravity": ("vec3", None, [0.0, 0.0, -9.81]), "shear_rate": (float, ">= 0", 0.0)},
+    "stone": {"shape": (str, "library", "sphere"), "diameter": (float, "> 0", None), "density": (float, "> 0", 2650.0),
+              "position": ("vec3", None, None), "velocity": ("vec3", None, [0.0, 0.0, 0.0]), "held": (bool, None, False),
+              "subcells": (int, ">= 1", 2)},
+    "run": {"dt": (float, "> 0", None), "steps": (int, ">= 0", 100)},
+}
+
+
+def builtin() -> list[str]:
+    """Names of the scene files shipped with the package."""
+    root = importlib.resources.files("stonejax").joinpath("scenes")
+    return sorted(p.name[:-5] for p in root.iterdir() if p.name.endswith(".toml"))
+
+
+def _text(name_or_path):
+    p = pathlib.Path(str(name_or_path))
+    if p.suffix == ".toml" and p.exists():
+        return p.read_text(), str(p)
+    if str(name_or_path) in builtin():
+        res = importlib.resources.files("stonejax").joinpath(f"scenes/{name_or_path}.toml")
+        return res.read_text(), f"{name_or_path}.toml"
+    raise ValueError(f"scene {name_or_path!r}: neither a .toml file nor a built-in scene {builtin()}")
+
+
+def _check(where, kind, rule, value):
+    from ..stones import LIBRARY_NAMES
+    bad = lambda valid: ValueError(f"{where} = {value!r}: {valid}")
+    if kind is str:
+        if not isinstance(value, str):
+            raise bad("must be a string")
+        if isinstance(rule, tuple) and value not in rule:
+            raise bad(f"must be one of {list(rule)}")
+        if rule == "library" and value not in LIBRARY_NAMES:
+            raise bad(f"must be a library shape, one of {list(LIBRARY_NAMES)}")
+        return value
+    if kind is bool:
+        if not isinstance(value, bool):
+            raise bad("must be true or false")
+        return value
+    if kind in (float, int):
+        if isinstance(value, bool) or not isinstance(value, (int, float)) or (kind is int and not isinstance(value, int)):
+            raise bad(f"must be {'an integer' if kind is int else 'a number'}")
+        if not math.isfinite(value):
+            raise bad("must be finite")
+        if rule == "> 0" and not value > 0:
+            raise bad("must be > 0")
+        if rule in (">= 0", ">= 1") and not value >= float(rule[-1]):
+            raise bad(f"must be {rule}")
+        return kind(value)
+    if kind == "vec3":
+        if not (isinstance(value, list) and len(value) == 3 and all(isinstance(v, (int, float)) and
+                                                                    not isinstance(v, bool) for v in value)):
+            raise bad("must be a list of three numbers")
+        return [float(v) for v in value]
+    if kind == "cells":
+        if not (isinstance(value, list) and len(value) == 3 and all(isinstance(v, int) and not isinstance(v, bool)
+                                                                    and v >= 2 for v in value)):
+            raise bad("must be a list of three integers >= 2")
+        return [int(v) for v in value]
+    raise AssertionError(kind)
+
+
+def read(name_or_path) -> dict:
+    """The checked scene as a dict of tables (defaults filled in)."""
+    text, where = _text(name_or_path)
+    try:
+        raw = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as e:
+        raise ValueError(f"{where}: not valid TOML ({e})") from None
+    for table in raw:
+        if table not in _SCHEMA:
+            raise ValueError(f"{where}: unknown table [{table}]; tables are {list(_SCHEMA)}")
+    out = {}
+    for table, keys in _SCHEMA.items():
+        got = raw.get(table, {})
+        if not isinstance(got, dict):
+            raise ValueError(f"{where}: [{table}] must be a table")
+        for key in got:
+            if key not in keys:
+                raise ValueError(f"{where}: [{table}] {key}: unknown key; keys are {list(keys)}")
+        out[table] = {}
+        for key, (kind, rule, default) in keys.items():
+            if key not in got:
+                if default is None:
+                    raise ValueError(f"{where}: [{table}] {key}: missing (no default)")
+                out[table][key] = default
+                continue
+            out[table][key] = _check(f"{where}: [{table}] {key}", kind, rule, got[key])
+    return out
+
+
+def load(name_or_path, dtype=None):
+    """(config, params, state, run) of a scene: ``run`` holds dt [s] and steps."""
+    from .. import coupling
+    from ..config import Config
+    from ..params import make_params
+    from ..state import init_state
+    from ..stones import contact as ct
+    from ..stones import dem, library, pad_shapes, rigid
+
+    s = read(name_or_path)
+    g, fl, st, run = s["grid"], s["fluid"], s["stone"], s["run"]
+    dtype = dtype or jnp.result_type(float)
+    dx = g["dx"]
+    n = g["cells"]
+    size = [c * dx for c in n]
+    shape = library(st["diameter"])[st["shape"]]
+    clumps = pad_shapes([shape], rho_s=st["density"])
+    dcfg = dem.DEMConfig(n_stones=1, capacity=clumps.capacity, lo=(0.0, 0.0, 0.0), hi=tuple(size),
+                         cell=max(size) / 2, skin=0.1 * dx, max_neighbors=0)
+    wall, per = ("no_slip", "no_slip"), ("periodic", "periodic")
+    boundaries = (wall, wall, wall) if g["boundaries"] == "closed" else (per, per, wall)
+    cfg = Config(shape=tuple(n), boundaries=boundaries, stones=dcfg, move_stones=not st["held"],
+                 coupling=coupling.Coupling(subcells=st["subcells"], window=coupling.window_for(clumps, dx)))
+    dp = dem.DEMParams(contact=ct.contact_params(dtype=dtype), clumps=clumps, gravity=jnp.asarray(fl["gravity"], dtype))
+    extra = {}
+    velocity = None
+    if g["boundaries"] == "shear":
+        u = fl["shear_rate"] * size[2] / 2
+        extra["wall_velocity"] = {"z+": (u, 0.0, 0.0), "z-": (-u, 0.0, 0.0)}
+        rate, mid = fl["shear_rate"], size[2] / 2
+        velocity = lambda x, y, z: (rate * (z - mid), 0 * x, 0 * x)
+    params = make_params(cfg, dx=dx, dt=run["dt"], rho=fl["density"], mu=fl["viscosity"], rho_s=st["density"],
+                         gravity=tuple(fl["gravity"]), stones=dp, dtype=dtype, **extra)
+    body = rigid.init_body(np.asarray([st["position"]]), v=np.asarray([st["velocity"]]), dtype=dtype)
+    ds = dem.init_state(dcfg, dp, body)
+    # the water starts in hydrostatic balance (no start-up transient)
+    z = (np.arange(n[2]) + 0.5) * dx
+    gz = fl["gravity"][2]
+    pressure = np.broadcast_to(fl["density"] * gz * (z - size[2]), tuple(n))
+    state = init_state(cfg, params, velocity=velocity, pressure=pressure, stones=ds)
+    return cfg, params, state, run

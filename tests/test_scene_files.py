@@ -1,0 +1,58 @@
+"""Scene files (TOML): the built-in scenes load into checked Config / Params / State, the
+held stone feels its buoyancy, and bad files are refused naming the key."""
+import jax
+import numpy as np
+import pytest
+
+from stonejax.scenes import files
+from stonejax.step import make_step
+
+
+def test_builtin_scenes_are_listed_and_load():
+    assert files.builtin() == ["held_stone", "settling_sphere", "shear_sphere"]
+    for name in files.builtin():
+        cfg, params, state, run = files.load(name)
+        assert cfg.stones is not None and state.stones is not None
+        assert run["steps"] > 0 and float(params.dt) == run["dt"]
+    cfg, params, state, run = files.load("shear_sphere")
+    wv = np.asarray(params.wall_velocity)
+    assert wv[2, 1, 0] == pytest.approx(2.0 * 0.16 / 2) and wv[2, 0, 0] == pytest.approx(-0.16)
+    assert float(params.mu_l) == 2.0 and cfg.boundaries[0] == ("periodic", "periodic")
+
+
+def test_held_stone_scene_feels_its_buoyancy():
+    cfg, params, state, run = files.load("held_stone")
+    assert not cfg.move_stones
+    step = jax.jit(make_step(cfg))
+    for _ in range(run["steps"]):
+        state = step(state, params)
+    V = float(params.stones.clumps.volume[0])
+    F = np.asarray(state.fluid_force[0][0])
+    assert F[2] == pytest.approx(1000.0 * 9.81 * V, rel=1e-9)
+    assert np.all(np.abs(F[:2]) <= 1e-12 * F[2])
+
+
+@pytest.mark.parametrize("text, message", [
+    ("[grid]\ncells = [8, 8, 8]\ndx = -0.01\n[stone]\ndiameter = 0.01\nposition = [0.04, 0.04, 0.04]\n[run]\ndt = 0.001\n",
+     r"\[grid\] dx = -0.01: must be > 0"),
+    ("[grid]\ncells = [8, 8, 8]\ndx = 0.01\n[stone]\ndiameter = 0.01\nposition = [0.04, 0.04, 0.04]\nshape = 'cube'\n"
+     "[run]\ndt = 0.001\n", r"\[stone\] shape = 'cube': must be a library shape"),
+    ("[grid]\ncells = [8, 8, 8]\ndx = 0.01\ncolour = 'red'\n", r"\[grid\] colour: unknown key"),
+    ("[grid]\ncells = [8, 8, 8]\ndx = 0.01\n[stone]\nposition = [0.04, 0.04, 0.04]\n[run]\ndt = 0.001\n",
+     r"\[stone\] diameter: missing"),
+    ("[grid]\ncells = [8, 8, 1]\ndx = 0.01\n", r"\[grid\] cells = \[8, 8, 1\]: must be a list of three integers >= 2"),
+    ("[grid\ncells = 3\n", r"not valid TOML"),
+])
+def test_bad_scene_files_are_refused(tmp_path, text, message):
+    f = tmp_path / "bad.toml"
+    f.write_text(text)
+    with pytest.raises(ValueError, match=message):
+        files.load(str(f))
+
+
+def test_stone_outside_the_box_is_refused(tmp_path):
+    f = tmp_path / "out.toml"
+    f.write_text("[grid]\ncells = [16, 16, 16]\ndx = 0.005\n[stone]\ndiameter = 0.02\nposition = [0.004, 0.04, 0.04]\n"
+                 "[run]\ndt = 0.001\n")
+    with pytest.raises(ValueError, match=r"stone 0: reaches x"):
+        files.load(str(f))
