@@ -151,7 +151,7 @@ def _scatter(field_shape, kinds, origin, block):
 
 def solid_fraction(config, coupling: Coupling, body, clumps, dx):
     """The cell solid fraction a of all stones (clipped to 1 where stones overlap) and the
-    per-stone windows (origin, cell fractions)."""
+    per-stone windows (origin, cell fractions, grown-stone fractions) of ``stone_windows``."""
     origin, cells, shell = stone_windows(coupling, body, clumps, dx)
     a = _scatter(config.shape, config.boundaries, origin, cells)
     return jnp.minimum(a, 1.0), (origin, cells, shell)

@@ -17,13 +17,6 @@ import jax.numpy as jnp
 from ..ops import cell_to_faces
 
 
-def fluid_density(config, params, state):
-    """The density of the fluid part of a cell, f rho_l + (1 - f) rho_g (no solid) [kg/m^3]."""
-    if config.free_surface:
-        return state.f * params.rho_l + (1 - state.f) * params.rho_g
-    return params.rho_l
-
-
 def properties(config, params, state, with_solid: bool = True):
     """Cell density [kg/m^3] and dynamic viscosity [Pa s]; scalars where uniform. Without
     ``with_solid``, those of the fluid part alone (the water and air of (4))."""

@@ -289,20 +289,24 @@ def sphere_forces(config: DEMConfig, params: DEMParams, sp: Spheres, nbr: nb.Nei
             new_xi.append(jnp.stack(wxi))
         wall_xi = jnp.stack(new_xi, axis=-1)
     mask = sp.valid[:, None]
-    nbr = nb.NeighborList(idx=nbr.idx, xi=xi, bed_idx=nbr.bed_idx, bed_xi=bed_xi, wall_xi=wall_xi,
-                          x_build=nbr.x_build, overflow=nbr.overflow, builds=nbr.builds)
+    nbr = dataclasses.replace(nbr, xi=xi, bed_xi=bed_xi, wall_xi=wall_xi)
     return jnp.where(mask, jnp.stack(f, -1), 0.0), jnp.where(mask, jnp.stack(t, -1), 0.0), nbr
+
+
+def _per_stone(body: Body, sp: Spheres, f, t):
+    """(12): the sphere forces f and torques t (about the sphere centres), (N, 3), summed per
+    stone into its force and its torque about the centre of gravity."""
+    n = body.x.shape[0]
+    fs = f.reshape(n, -1, 3)
+    arm = sp.x.reshape(n, -1, 3) - body.x[:, None, :]
+    return jnp.sum(fs, axis=1), jnp.sum(jnp.cross(arm, fs) + t.reshape(n, -1, 3), axis=1)
 
 
 def stone_forces(config: DEMConfig, params: DEMParams, body: Body, nbr: nb.NeighborList, dt):
     """(12): contact force and torque about the centre of gravity per stone, new lists."""
     sp = spheres_of(body, params.clumps)
     f, t, nbr = sphere_forces(config, params, sp, nbr, dt)
-    n, s = params.clumps.radii.shape
-    f = f.reshape(n, s, 3)
-    arm = sp.x.reshape(n, s, 3) - body.x[:, None, :]
-    torque = jnp.sum(jnp.cross(arm, f) + t.reshape(n, s, 3), axis=1)
-    return jnp.sum(f, axis=1), torque, nbr
+    return (*_per_stone(body, sp, f, t), nbr)
 
 
 # ----------------------------------------------------------------------------------------
@@ -367,15 +371,17 @@ def fresh_list(config: DEMConfig, params: DEMParams, body: Body, old: nb.Neighbo
     if old is None:
         n_bed = 0 if params.bed is None else params.bed.radii.shape[0]
         old = nb.empty_list(config.n_spheres, 0, 0, len(config.walls), n_bed, sp.x.dtype)
-    old = nb.NeighborList(idx=old.idx, xi=old.xi, bed_idx=old.bed_idx, bed_xi=old.bed_xi, wall_xi=old.wall_xi,
-                          x_build=old.x_build, overflow=jnp.asarray(False), builds=old.builds)
-    return _relist(config, params, sp, old)
+    return _relist(config, params, sp, dataclasses.replace(old, overflow=jnp.asarray(False)))
+
+
+_fresh_list_jit = jax.jit(fresh_list, static_argnums=0)
+_stone_forces_jit = jax.jit(stone_forces, static_argnums=0)
 
 
 def fit_config(config: DEMConfig, params: DEMParams, body: Body, factor: float = 1.5, max_tries: int = 12):
     """``config`` with its list capacities grown (by ``factor`` each try) until the lists of
     this configuration fit; returned unchanged when they already do."""
-    build = jax.jit(fresh_list, static_argnums=0)
+    build = _fresh_list_jit
     for _ in range(max_tries):
         if not bool(build(config, params, body).overflow):
             return config
@@ -407,7 +413,7 @@ def init_state(config: DEMConfig, params: DEMParams, body: Body, *, check_overla
     if (params.bed is None) != (config.bed_neighbors == 0):
         raise ValueError(f"DEMConfig.bed_neighbors = {config.bed_neighbors} but params.bed is "
                          f"{'absent' if params.bed is None else 'given'}: set both or neither")
-    nbr = jax.jit(fresh_list, static_argnums=0)(config, params, body)
+    nbr = _fresh_list_jit(config, params, body)
     if bool(nbr.overflow):
         raise ValueError(f"neighbour capacity too small at the start (DEMConfig.max_neighbors = "
                          f"{config.max_neighbors}, cell_capacity = {config.cell_capacity}, bed_neighbors = "
@@ -416,7 +422,7 @@ def init_state(config: DEMConfig, params: DEMParams, body: Body, *, check_overla
         if tolerance is None:
             tolerance = 1e-9 * float(jnp.min(jnp.where(params.clumps.mask, params.clumps.radii, jnp.inf)))
         _check_overlaps(config, params, body, nbr, tolerance)
-    f, t, _ = jax.jit(stone_forces, static_argnums=0)(config, params, body, nbr, 0.0)  # springs stay at rest
+    f, t, _ = _stone_forces_jit(config, params, body, nbr, 0.0)  # springs stay at rest
     dtype = body.x.dtype
     return DEMState(body=body, force=f, torque=t, nbr=nbr, t=jnp.zeros((), dtype), step=jnp.zeros((), jnp.int32),
                     errors=jnp.zeros((), jnp.int32), error_step=jnp.int32(-1),
@@ -454,9 +460,11 @@ def _check_overlaps(config, params, body, nbr, tolerance):
                              f"start by {ov[a]:.4g} m; move it inside the domain")
 
 
-def _set_error(state: DEMState, bits):
+def _set_error(state: DEMState, bits) -> DEMState:
+    """``state`` with ``bits`` added, and its step recorded where they are the first."""
     first = (state.errors == 0) & (bits != 0)
-    return state.errors | bits, jnp.where(first, state.step, state.error_step)
+    return dataclasses.replace(state, errors=state.errors | bits,
+                               error_step=jnp.where(first, state.step, state.error_step))
 
 
 def make_dem_step(config: DEMConfig):
@@ -474,19 +482,13 @@ def make_dem_step(config: DEMConfig):
         nbr = jax.lax.cond(nb.needs_rebuild(state.nbr, sp.x, sp.valid, skin),
                            lambda lst: _relist(config, params, sp, lst), lambda lst: lst, state.nbr)
         f, t, nbr = sphere_forces(config, params, sp, nbr, h)
-        n, s = c.radii.shape
-        fs = f.reshape(n, s, 3)
-        arm = sp.x.reshape(n, s, 3) - body.x[:, None, :]
-        force = jnp.sum(fs, axis=1)
-        torque = jnp.sum(jnp.cross(arm, fs) + t.reshape(n, s, 3), axis=1)
+        force, torque = _per_stone(body, sp, f, t)
         body = kick(body, force + ext_f, torque + ext_t, c.inertia, c.mass, 0.5 * h, params.gravity)
         bits = jnp.where(nbr.overflow, errors.NEIGHBOR_OVERFLOW, 0)
         bits = bits | jnp.where(jnp.all(jnp.isfinite(body.x)) & jnp.all(jnp.isfinite(body.v)), 0, errors.NAN)
-        state = DEMState(body=body, force=force, torque=torque, nbr=nbr, t=state.t + h, step=state.step + 1,
-                         errors=state.errors, error_step=state.error_step, dt_crit=state.dt_crit)
-        e, es = _set_error(state, bits)
-        return DEMState(body=body, force=force, torque=torque, nbr=nbr, t=state.t, step=state.step, errors=e,
-                        error_step=es, dt_crit=state.dt_crit)
+        state = dataclasses.replace(state, body=body, force=force, torque=torque, nbr=nbr, t=state.t + h,
+                                    step=state.step + 1)
+        return _set_error(state, bits)
 
     def advance(state: DEMState, params: DEMParams, dt, force=None, torque=None) -> DEMState:
         n = config.n_stones
@@ -495,9 +497,8 @@ def make_dem_step(config: DEMConfig):
         ext_t = jnp.zeros((n, 3), dtype) if torque is None else torque
         h = jnp.asarray(dt, dtype) / config.n_sub
         crit = critical_time_step(config, params)
-        e, es = _set_error(state, jnp.where(h > config.dt_fraction * crit, errors.DEM_DT, 0))
-        state = DEMState(body=state.body, force=state.force, torque=state.torque, nbr=state.nbr, t=state.t,
-                         step=state.step, errors=e, error_step=es, dt_crit=crit)
+        state = _set_error(dataclasses.replace(state, dt_crit=crit),
+                           jnp.where(h > config.dt_fraction * crit, errors.DEM_DT, 0))
         with jax.named_scope("dem"):
             state, _ = jax.lax.scan(lambda s, _: (substep(params, h, ext_f, ext_t, s), None), state, None,
                                     length=config.n_sub)
@@ -523,9 +524,8 @@ def _chunk(config, state, params, dt, n_calls):
 def regrow(config: DEMConfig, params: DEMParams, state: DEMState, factor: float = 1.5):
     """A larger config and the state re-listed in it (springs carried by partner id)."""
     new = config.grown(factor)
-    nbr = jax.jit(fresh_list, static_argnums=0)(new, params, state.body, state.nbr)
-    return new, DEMState(body=state.body, force=state.force, torque=state.torque, nbr=nbr, t=state.t,
-                         step=state.step, errors=state.errors, error_step=state.error_step, dt_crit=state.dt_crit)
+    nbr = _fresh_list_jit(new, params, state.body, state.nbr)
+    return new, dataclasses.replace(state, nbr=nbr)
 
 
 def run(config: DEMConfig, state: DEMState, params: DEMParams, dt, n_calls: int, *, chunk: int = 100,
