@@ -47,7 +47,10 @@ class Config:
       cfl_max: largest advective CFL number dt sum_c max|u_c| / dx allowed.
       viscous_max: largest viscous number dt max(nu + nu_t) / dx^2 allowed.
       stones: a ``stones.dem.DEMConfig``: stones coupled to the fluid (``coupling``); it
-        turns ``solid_field`` on, the solid fraction then following the stones.
+        turns ``solid_field`` on, the solid fraction then following the stones. Every face
+        of the fluid's box that water cannot cross (no-slip, free-slip, inflow) becomes a
+        contact wall of the stones: at 0 on a lower face, at ``DEMConfig.hi`` on an upper
+        one (which must then be the fluid's n dx).
       coupling: a ``coupling.Coupling`` (sub-cells per cell edge, stone window); default
         ``Coupling()`` when there are stones.
       move_stones: False holds the stones where they are (the fluid force is still computed).
@@ -123,6 +126,8 @@ class Config:
                              "scene has a variable density (solid_field or free_surface)")
         ps.check_grid(shape, b)
         object.__setattr__(self, "pressure_solver", ps)
+        if self.stones is not None:
+            object.__setattr__(self, "stones", _with_fluid_walls(self.stones, b))
         for name, lo, hi in (("cfl_max", 0.0, 2.0), ("viscous_max", 0.0, 1.0)):
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and lo < v <= hi):
@@ -160,6 +165,24 @@ class Config:
     @property
     def wall_faces(self) -> tuple:
         return tuple((a, s) for a in range(3) for s in range(2) if self.boundaries[a][s] in WALLS)
+
+
+def _with_fluid_walls(stones, boundaries):
+    """The DEM config with a contact wall on every face of the fluid's box that water cannot
+    cross (no-slip, free-slip and inflow faces): a lower face at 0 (the grid's origin), an
+    upper face at the DEM box's upper bound (which must be the fluid's n dx there:
+    ``coupling.check_stones_in_domain``); walls already given are not doubled."""
+    from .stones.dem import Wall
+    walls = list(stones.walls)
+    for axis, pair in enumerate(boundaries):
+        for side, kind in enumerate(pair):
+            if kind in WALLS or kind == INFLOW:
+                normal = [0.0, 0.0, 0.0]
+                normal[axis] = 1.0 if side == 0 else -1.0
+                wall = Wall(tuple(normal), 0.0 if side == 0 else -stones.hi[axis])
+                if wall not in walls:
+                    walls.append(wall)
+    return dataclasses.replace(stones, walls=tuple(walls))
 
 
 def _resolve(field, value, table, base):

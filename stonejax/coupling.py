@@ -48,6 +48,9 @@ from .boundaries import PERIODIC
 from .stones.rigid import quat_rotate, sphere_positions
 
 
+FORCES = ("exchange", "volume")
+
+
 @dataclasses.dataclass(frozen=True)
 class Coupling:
     """Static choices of the coupling: ``subcells`` n per cell edge (>= 1), the stone
@@ -63,6 +66,7 @@ class Coupling:
     window: int = 4
     min_density_ratio: float = 0.2
     viscous_shell: float = 1.0
+    force: str = "exchange"
 
     def __post_init__(self):
         for name, low in (("subcells", 1), ("window", 2)):
@@ -73,6 +77,8 @@ class Coupling:
             r = getattr(self, name)
             if not (isinstance(r, (int, float)) and math.isfinite(r) and r >= 0):
                 raise ValueError(f"Coupling.{name} = {r!r}: must be a number >= 0")
+        if self.force not in FORCES:
+            raise ValueError(f"Coupling.force = {self.force!r}: must be one of {FORCES}")
 
 
 def window_for(clumps, dx, margin: int = 2) -> int:
@@ -93,9 +99,54 @@ def _indicator(points, centres, radii, mask, h, shift=0.0):
     the solid fraction is C1 in the pose (a linear ramp has kinks wherever a sub-cell centre
     enters or leaves it, and a finite difference across one differs from the gradient)."""
     d = jnp.linalg.norm(points[..., None, :] - centres, axis=-1) - radii
-    phi = jnp.min(jnp.where(mask, d, jnp.inf), axis=-1) - shift
+    return _ramp(jnp.min(jnp.where(mask, d, jnp.inf), axis=-1) - shift, h)
+
+
+def _ramp(phi, h):
     t = jnp.clip(0.5 - phi / h, 0.0, 1.0)
     return t * t * (3.0 - 2.0 * t)
+
+
+def bed_fraction(config, coupling: Coupling, centres, radii, dx, chunk: int = 4096):
+    """Cell solid fraction [-] of the fixed spheres of a bed, by the same sub-cells and ramp
+    as the stones' (the union of the spheres: the least signed distance per sub-cell, so
+    overlapping bed spheres are not counted twice). Computed once, on the host side of a
+    scene: each sphere visits only the sub-cells of its own small window."""
+    n = coupling.subcells
+    h = float(dx) / n
+    centres = np.asarray(centres, float).reshape(-1, 3)
+    radii = np.asarray(radii, float).reshape(-1)
+    sub_shape = tuple(s * n for s in config.shape)
+    w = math.ceil(2 * float(radii.max()) / h) + 3
+    phi = jnp.full(sub_shape, jnp.inf)
+    k = jnp.arange(w)
+
+    @jax.jit
+    def add(phi, c, r):
+        origin = jnp.floor(c / h - 0.5 * w + 0.5).astype(jnp.int32)        # (M, 3)
+        idx = []
+        for a in range(3):
+            i = origin[:, a][:, None] + k[None, :]
+            pos = (i + 0.5) * h
+            if config.boundaries[a][0] == PERIODIC:
+                i = jnp.mod(i, sub_shape[a])
+            else:
+                i = jnp.where((i >= 0) & (i < sub_shape[a]), i, sub_shape[a])
+            idx.append((i, pos))
+        (ii, px), (jj, py), (kk, pz) = idx
+        d = jnp.sqrt((px[:, :, None, None] - c[:, 0, None, None, None]) ** 2
+                     + (py[:, None, :, None] - c[:, 1, None, None, None]) ** 2
+                     + (pz[:, None, None, :] - c[:, 2, None, None, None]) ** 2) - r[:, None, None, None]
+        full = d.shape
+        I, J, K = (jnp.broadcast_to(v, full) for v in (ii[:, :, None, None], jj[:, None, :, None],
+                                                        kk[:, None, None, :]))
+        return phi.at[I, J, K].min(d, mode="drop")
+
+    for s in range(0, len(radii), chunk):
+        phi = add(phi, jnp.asarray(centres[s:s + chunk]), jnp.asarray(radii[s:s + chunk]))
+    chi = _ramp(phi, h)
+    nx, ny, nz = config.shape
+    return chi.reshape(nx, n, ny, n, nz, n).mean(axis=(1, 3, 5))
 
 
 def stone_windows(coupling: Coupling, body, clumps, dx):
@@ -149,11 +200,14 @@ def _scatter(field_shape, kinds, origin, block):
     return out.at[ii.reshape(b, -1), jj.reshape(b, -1), kk.reshape(b, -1)].add(block.reshape(b, -1), mode="drop")
 
 
-def solid_fraction(config, coupling: Coupling, body, clumps, dx):
-    """The cell solid fraction a of all stones (clipped to 1 where stones overlap) and the
-    per-stone windows (origin, cell fractions, grown-stone fractions) of ``stone_windows``."""
+def solid_fraction(config, coupling: Coupling, body, clumps, dx, bed=None):
+    """The cell solid fraction a of all stones and of the bed's cell fraction ``bed`` (clipped
+    to 1 where they overlap) and the per-stone windows (origin, cell fractions, grown-stone
+    fractions) of ``stone_windows``."""
     origin, cells, shell = stone_windows(coupling, body, clumps, dx)
     a = _scatter(config.shape, config.boundaries, origin, cells)
+    if bed is not None:
+        a = a + bed
     return jnp.minimum(a, 1.0), (origin, cells, shell)
 
 
@@ -270,6 +324,16 @@ def check_stones_in_domain(config, params, stones):
         k = int(small[0])
         raise ValueError(f"stone {k}: nominal diameter {d[k]:.4g} m is below the cell size dx = {dx:g} m "
                          f"(D/dx = {d[k] / dx:.3g}); the solid fraction needs D/dx >= 1")
+    dem = config.stones
+    for a in range(3):
+        for side, kind in enumerate(config.boundaries[a]):
+            if side == 0 or kind == PERIODIC or kind == "outflow":
+                continue
+            want = config.shape[a] * dx
+            if abs(dem.hi[a] - want) > 1e-6 * want:       # float32 round-off
+                raise ValueError(f"DEMConfig.hi[{a}] = {dem.hi[a]:.6g} m: the fluid's {'xyz'[a]}+ face ({kind}) is "
+                                 f"at {want:.6g} m, and the stones' contact wall there is taken from the DEM box; "
+                                 f"make them equal")
     x = np.asarray(sphere_positions(stones.body, clumps.centres))
     r = np.asarray(clumps.radii)
     m = np.asarray(clumps.mask)
@@ -284,3 +348,41 @@ def check_stones_in_domain(config, params, stones):
             k = int(bad[0])
             raise ValueError(f"stone {k}: reaches {'xyz'[a]} in [{lo[k]:.4g}, {hi[k]:.4g}] m, outside the domain "
                              f"[0, {length:.4g}] m along {'xyz'[a]} (body.x = {np.asarray(stones.body.x[k]).tolist()})")
+
+
+def exchange_force(config, body, windows, faces, u_old, u_star, u_new, rho_s, rho_fluid_faces, gravity,
+                   a_covered, dx, dt):
+    """Force [N] and torque [N m] per stone, (B, 3) each: the momentum the step moves between
+    the water and each stone's region, so that water plus stones conserve momentum exactly.
+
+    Per face of the stone's window, with a its solid fraction, rho_fl the fluid density and
+    u^n, u*, u^{n+1} the velocity before, after the predictor and after the projection:
+
+        F dt = sum a rho_s (u^{n+1} - u_s) + a rho_fl (u* - u^n - dt g) + a_covered rho_fl u^n,
+
+    the first term the blend (5) and the projection inside the stone (its pressure: -grad P
+    of (10)), the second the predictor's pressure, viscous and advective fluxes into the
+    stone's region (the rest of (10)), without the weight of the water the stone displaces,
+    and the third the water on the faces the stone moves into, which joins it (a_covered =
+    a^n - a^{n-1}, negative where it moves out; the global field, so exact for a stone whose
+    window holds no other stone)."""
+    origin = windows[0]
+    vol = dx ** 3
+    w_world = quat_rotate(body.q, body.omega)
+    F = []
+    torque = jnp.zeros_like(body.x)
+    for c in range(3):
+        blocks, xf = faces[c][2], faces[c][3]
+        shape = blocks.shape[1:]
+        g = lambda field: _gather(field, config.boundaries, origin, shape)
+        r = xf - body.x[:, None, None, None, :]
+        us = body.v[:, c][:, None, None, None] + jnp.cross(w_world[:, None, None, None, :], r)[..., c]
+        rf = rho_fluid_faces[c]
+        rf = g(jnp.broadcast_to(rf, config.face_shape(c))) if jnp.ndim(rf) else rf
+        uo = g(u_old[c])
+        dp = (blocks * (rho_s * (g(u_new[c]) - us) + rf * (g(u_star[c]) - uo - dt * gravity[c]))
+              + g(a_covered[c]) * rf * uo) * (vol / dt)
+        F.append(jnp.sum(dp, axis=(1, 2, 3)))
+        e = jnp.zeros(3, r.dtype).at[c].set(1.0)
+        torque = torque + jnp.sum(jnp.cross(r, e) * dp[..., None], axis=(1, 2, 3))
+    return jnp.stack(F, axis=-1), torque

@@ -45,6 +45,8 @@ class Params(eqx.Module):
       inflow_fraction: face name -> liquid fraction f of what enters there [-].
       stones: the ``stones.dem.DEMParams`` of a scene with stones (contact parameters,
         shapes and masses, the bed), or None.
+      bed_fraction: the cell solid fraction of the bed's fixed spheres [-] (computed by
+        ``make_params`` from ``stones.bed``; ``coupling.bed_fraction``), or None.
     """
 
     dx: jax.Array
@@ -63,6 +65,7 @@ class Params(eqx.Module):
     inflow: dict
     inflow_fraction: dict
     stones: object = None
+    bed_fraction: jax.Array | None = None
 
     def __check_init__(self):
         for name in _POSITIVE:
@@ -128,7 +131,15 @@ def make_params(config, *, dx, dt, rho=1000.0, mu=8.9e-4, rho_g=1.2, mu_g=1.8e-5
     return Params(dx=f(dx), dt=f(dt), rho_l=f(rho), rho_g=f(rho_g), rho_s=f(rho_s), mu_l=f(mu),
                   mu_g=f(mu_g), mu_s=f(mu if mu_s is None else mu_s), cs=f(cs), a_plus=f(a_plus),
                   gravity=f(g), pressure_gradient=f(gp), wall_velocity=f(wv), inflow=flows,
-                  inflow_fraction=fractions, stones=_check_stones(config, stones, g))
+                  inflow_fraction=fractions, stones=_check_stones(config, stones, g),
+                  bed_fraction=_bed_fraction(config, stones, dx, dtype))
+
+
+def _bed_fraction(config, stones, dx, dtype):
+    if stones is None or stones.bed is None:
+        return None
+    from .coupling import bed_fraction
+    return jnp.asarray(bed_fraction(config, config.coupling, stones.bed.centres, stones.bed.radii, dx), dtype)
 
 
 def _check_stones(config, stones, gravity):

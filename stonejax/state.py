@@ -84,7 +84,12 @@ def init_state(config, params, velocity=None, pressure=None, solid=None, liquid=
                              "fraction then comes from them (solid=None)")
         from .coupling import check_stones_in_domain, solid_fraction
         check_stones_in_domain(config, params, stones)
-        solid = solid_fraction(config, config.coupling, stones.body, params.stones.clumps, params.dx)[0]
+        if stones.nbr.wall_xi.shape[-1] != len(config.stones.walls):
+            # built for a DEM config without the fluid's walls: rebuild (and check) with them
+            from .stones.dem import init_state as dem_init
+            stones = dem_init(config.stones, params.stones, stones.body)
+        solid = solid_fraction(config, config.coupling, stones.body, params.stones.clumps, params.dx,
+                               params.bed_fraction)[0]
         fluid_force = (jnp.zeros_like(stones.body.x), jnp.zeros_like(stones.body.x))
     elif stones is not None:
         raise ValueError("stones: given, but Config.stones is None")

@@ -35,7 +35,7 @@ from .boundaries import apply_velocity_bc
 from .fluid import mixture, momentum
 from .fluid.pressure import project
 from .fluid.vof import advect_fraction
-from .ops import gradient
+from .ops import cell_to_faces, gradient
 from .state import State
 from .stones.dem import make_dem_step
 
@@ -49,12 +49,16 @@ def make_step(config):
     advance = make_dem_step(config.stones) if stones and config.move_stones else None
 
     def step(state: State, params) -> State:
-        a, stone_state, fluid_force = state.a, state.stones, state.fluid_force
+        a, a_prev, stone_state, fluid_force = state.a, state.a, state.stones, state.fluid_force
         if stones:
             with jax.named_scope("solid_fraction"):
                 body, clumps = state.stones.body, params.stones.clumps
-                a, windows = coupling.solid_fraction(config, config.coupling, body, clumps, params.dx)
+                a, windows = coupling.solid_fraction(config, config.coupling, body, clumps, params.dx,
+                                                     params.bed_fraction)
                 faces = coupling.face_terms(config, body, windows, params.dx)
+                if params.bed_fraction is not None:       # the bed: solid at rest
+                    bed = cell_to_faces(params.bed_fraction, kinds)
+                    faces = [(f[0] + b,) + tuple(f[1:]) for f, b in zip(faces, bed)]
                 state = dataclasses.replace(state, a=a)
         with jax.named_scope("properties"):
             rho, mu = mixture.properties(config, params, state)
@@ -67,6 +71,7 @@ def make_step(config):
             h, nu_max, visc = momentum.explicit_acceleration(config, params, state.u, rho_p, mu_p, rho_pf,
                                                              viscous=True)
             u_star = momentum.predict(config, params, state, h, rho_pf)
+        u_pred = u_star
         if stones:
             with jax.named_scope("impose_solid"):
                 rho_fl_f = tuple(jnp.broadcast_to(r, s) for r, s in zip(rho_pf, config.face_shapes))
@@ -77,10 +82,16 @@ def make_step(config):
             u, phi, stats = project(config.pressure_solver, u_star, beta, kinds, params.dx, params.dt)
         if stones:
             with jax.named_scope("fluid_force"):
-                gp = gradient(state.p + phi, kinds, params.dx)
-                pressure = tuple(-gp[c] - params.pressure_gradient[c] for c in range(3))
-                viscous = tuple(rho_pf[c] * visc[c] for c in range(3))
-                fluid_force = coupling.fluid_force(config, body, windows, faces, pressure, viscous, params.dx)
+                if config.coupling.force == "exchange":
+                    covered = tuple(n - p for p, n in zip(cell_to_faces(a_prev, kinds), cell_to_faces(a, kinds)))
+                    fluid_force = coupling.exchange_force(config, body, windows, faces, state.u, u_pred, u,
+                                                          params.rho_s, rho_pf, params.gravity, covered, params.dx,
+                                                          params.dt)
+                else:
+                    gp = gradient(state.p + phi, kinds, params.dx)
+                    pressure = tuple(-gp[c] - params.pressure_gradient[c] for c in range(3))
+                    viscous = tuple(rho_pf[c] * visc[c] for c in range(3))
+                    fluid_force = coupling.fluid_force(config, body, windows, faces, pressure, viscous, params.dx)
             if advance is not None:
                 stone_state = advance(state.stones, params.stones, params.dt, *fluid_force)
         f = state.f

@@ -310,13 +310,21 @@ def test_bad_contact_input_is_refused():
 def test_dem_step_above_critical_is_refused_and_flagged():
     cfg, p, st, dt = _pair("hertz", 1.0)
     crit = float(dem.critical_time_step(cfg, p))
+    cfg, p, st, dt = _pair("hertz", 1.0, gap=2.0 * crit)      # about 10 steps of 0.2 crit apart
     cfg = dem.DEMConfig(**{**{f: getattr(cfg, f) for f in ("n_stones", "capacity", "lo", "hi", "cell", "skin",
                                                                 "law", "max_neighbors")}, "dt_fraction": 0.1})
     with pytest.raises(ValueError, match=r"DEM substep dt / n_sub = .* above DEMConfig.dt_fraction"):
         dem.run(cfg, st, p, 0.2 * crit, 1)
     from stonejax import errors
-    s = jax.jit(dem.make_dem_step(cfg))(st, p, 0.2 * crit)
+    advance = dem.make_dem_step(cfg)
+    s = jax.jit(lambda s: jax.lax.scan(lambda c, _: (advance(c, p, 0.2 * crit), None), s, None, length=400)[0])(st)
+    # flagged at the first substep in contact, not during the approach
     assert int(s.errors) & errors.DEM_DT
+    n_free = int(s.error_step) - 1          # error_step counts the substeps done
+    free = jax.jit(lambda x: jax.lax.scan(lambda c, _: (advance(c, p, 0.2 * crit), None), x, None,
+                                          length=n_free)[0])(st)
+    assert int(free.errors) == 0 and n_free > 0
+    assert bool(jnp.all(free.force == 0))
     assert dem.substeps_for(cfg, p, 0.2 * crit) == 2
 
 

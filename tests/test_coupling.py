@@ -105,18 +105,80 @@ def test_neutrally_buoyant_sphere_stays_put():
     assert float(jnp.max(jnp.abs(s.stones.body.x[0] - x0))) <= 1e-3 * 0.04
 
 
-def test_heavy_sphere_sinks_and_light_one_rises():
+@pytest.mark.parametrize("force", ["exchange", "volume"])
+def test_heavy_sphere_sinks_and_light_one_rises(force):
+    """Early on the drag is negligible: dv/dt = g (rho_s - rho_w) / (rho_s + C_m rho_w), with
+    C_m about 0.55 for a sphere at the centre of a closed box three diameters wide. The
+    volume integral (10) gives it within 8 % (measured 2.4 % and 6.2 %); the exchange force
+    also moves the water of the diffuse surface with the stone, C_m = 0.5 + O(dx / D)
+    (measured 0.77 at D/dx = 8, 0.72 at 16: README)."""
     x0 = np.array([0.06, 0.06, 0.06])
     out = {}
     for rho_s in (1500.0, 700.0):
         cfg, params, st = _scene(SPHERE, x0, rho_s=rho_s, move=True, dt=2e-3)
+        cfg = dataclasses.replace(cfg, coupling=dataclasses.replace(cfg.coupling, force=force))
         s = _run(cfg, params, st, 5)
-        out[rho_s] = float(s.stones.body.v[0, 2])
-        # early on the drag is negligible: dv/dt = g (rho_s - rho_w) / (rho_s + C_m rho_w), C_m = 1/2
+        v = float(s.stones.body.v[0, 2])
         t = 5 * 2e-3
-        expected = -G * (rho_s - RHO) / (rho_s + 0.5 * RHO) * t
-        assert out[rho_s] == pytest.approx(expected, rel=0.08)        # measured: 2.4 % and 6.2 %
+        out[rho_s] = v
+        if force == "volume":
+            assert v == pytest.approx(-G * (rho_s - RHO) / (rho_s + 0.5 * RHO) * t, rel=0.08)
+        else:
+            c_m = (G * (rho_s - RHO) * t / -v - rho_s) / RHO
+            assert 0.5 < c_m < 0.85
     assert out[1500.0] < 0 < out[700.0]
+
+
+def _periodic_scene(rho_s, v0, *, n=16, dx=0.005, D=0.03, dt=2e-3, gravity=0.0, force="exchange"):
+    """A sphere moving through water in a box periodic along x and y between free-slip walls
+    in z (no wall can push along x or y)."""
+    clumps = shapes.pad_shapes([shapes.from_spheres([((0.0, 0.0, 0.0), D / 2)])], rho_s=rho_s)
+    L = n * dx
+    dcfg = dem.DEMConfig(n_stones=1, capacity=1, lo=(0, 0, 0), hi=(L, L, L), cell=L / 2, skin=0.002, max_neighbors=0)
+    per, fs = ("periodic",) * 2, ("free_slip",) * 2
+    cfg = sj.Config(shape=(n, n, n), boundaries=(per, per, fs), stones=dcfg,
+                    coupling=coupling.Coupling(subcells=2, force=force, window=coupling.window_for(clumps, dx)))
+    g = (0.0, 0.0, -gravity)
+    dp = dem.DEMParams(contact=ct.contact_params(), clumps=clumps, gravity=jnp.asarray(g))
+    params = sj.make_params(cfg, dx=dx, dt=dt, rho=RHO, mu=1e-2, rho_s=rho_s, gravity=g, stones=dp)
+    ds = dem.init_state(dcfg, dp, rigid.init_body(np.array([[L / 2 + 0.001, L / 2 - 0.0007, L / 2]]),
+                                                  v=np.asarray([v0])))
+    z = (np.arange(n) + 0.5) * dx
+    return cfg, params, init_state(cfg, params, pressure=np.broadcast_to(RHO * gravity * (L - z), (n, n, n)),
+                                   stones=ds)
+
+
+def _momentum(params, st):
+    """Water (the fluid share 1 - a of each face) plus stones, x and y [kg m/s]."""
+    a_f = [0.5 * (st.a + jnp.roll(st.a, 1, c)) for c in (0, 1)]
+    water = [float(jnp.sum((1 - a_f[c]) * st.u[c])) * RHO * float(params.dx) ** 3 for c in (0, 1)]
+    stone = [float(jnp.sum(params.stones.clumps.mass * st.stones.body.v[:, c])) for c in (0, 1)]
+    return np.asarray(water) + np.asarray(stone)
+
+
+@pytest.mark.parametrize("rho_s", [2000.0, 1000.0])
+def test_water_plus_stone_momentum_is_conserved(rho_s):
+    """With the exchange force the step moves momentum between water and stone and creates
+    none: along the periodic axes, with gravity along z, the momentum of water plus stone
+    stays at its start to round-off every step (the volume integral (10) creates 40 % in 60
+    steps here, README)."""
+    cfg, params, st = _periodic_scene(rho_s, (0.1, 0.03, -0.02), gravity=G)
+    step = jax.jit(make_step(cfg))
+    p0 = _momentum(params, st)
+    scale = float(params.stones.clumps.mass[0]) * 0.1
+    worst = 0.0
+    for _ in range(40):
+        st = step(st, params)
+        worst = max(worst, float(np.max(np.abs(_momentum(params, st) - p0))) / scale)
+    assert int(st.errors) == 0
+    assert float(jnp.abs(st.stones.body.v[0, 0])) < 0.09             # the stone did give momentum away
+    assert worst < 1e-12
+    # the volume integral of (10) does not conserve it
+    cfg, params, st = _periodic_scene(rho_s, (0.1, 0.03, -0.02), gravity=G, force="volume")
+    step = jax.jit(make_step(cfg))
+    for _ in range(10):
+        st = step(st, params)
+    assert float(np.max(np.abs(_momentum(params, st) - p0))) / scale > 1e-3
 
 
 def test_bad_stone_input_is_refused():
@@ -217,9 +279,10 @@ def test_position_gradient_in_h_after_an_impact_on_the_bed_in_water():
     bed = neighbors.bed_table(dcfg.grid, bed_c, bed_r)
     dp = dem.DEMParams(contact=ct.contact_params(E=1e7, h=0.3, mu=0.4, e_n=1.0), clumps=clumps,
                        gravity=jnp.array([0.0, 0.0, -G]), bed=bed)
-    dcfg = dataclasses.replace(dcfg, n_sub=dem.substeps_for(dcfg, dp, dt))
     cfg = sj.Config(shape=(n, n, n), boundaries=WALLS, stones=dcfg, pressure_solver=MGPCG(rtol=1e-13, max_iter=400),
                     coupling=coupling.Coupling(subcells=2, window=coupling.window_for(clumps, dx)))
+    # the substeps for the stiffest contact, the box's walls included (Config adds them)
+    cfg = dataclasses.replace(cfg, stones=dataclasses.replace(cfg.stones, n_sub=dem.substeps_for(cfg.stones, dp, dt)))
     params = sj.make_params(cfg, dx=dx, dt=dt, rho=RHO, rho_s=2650.0, stones=dp)
     ds = dem.init_state(dcfg, dp, rigid.init_body(np.array([[0.045, 0.043, 0.0235]]), v=np.array([[0.0, 0.0, -0.3]])))
     z = (np.arange(n) + 0.5) * dx

@@ -25,7 +25,9 @@ Verlet for a damped oscillator of damping ratio h is
     dt_crit = 2 (sqrt(1 + h^2) - h) / omega.
 
 ``critical_time_step`` computes it once per call; a substep above ``dt_fraction`` dt_crit sets
-the DEM_DT error bit, and ``check_time_step`` refuses it on the host before any compute.
+the DEM_DT error bit as soon as a stone is in contact (a free flight is exact at any step, so
+a coupled stone far from everything keeps the fluid's step), and ``check_time_step`` refuses
+it on the host before any compute of a dry run (``run``).
 ``substeps_for`` gives the substep count for a fluid step. The default fraction 0.1 gives about
 16 substeps per contact; the paper's 1e-6 s is far below it for most of its contacts.
 """
@@ -485,6 +487,9 @@ def make_dem_step(config: DEMConfig):
         force, torque = _per_stone(body, sp, f, t)
         body = kick(body, force + ext_f, torque + ext_t, c.inertia, c.mass, 0.5 * h, params.gravity)
         bits = jnp.where(nbr.overflow, errors.NEIGHBOR_OVERFLOW, 0)
+        # the step limit is the contact spring's: a free flight is exact at any step
+        touching = jnp.any(force != 0)
+        bits = bits | jnp.where(touching & (h > config.dt_fraction * state.dt_crit), errors.DEM_DT, 0)
         bits = bits | jnp.where(jnp.all(jnp.isfinite(body.x)) & jnp.all(jnp.isfinite(body.v)), 0, errors.NAN)
         state = dataclasses.replace(state, body=body, force=force, torque=torque, nbr=nbr, t=state.t + h,
                                     step=state.step + 1)
@@ -496,9 +501,7 @@ def make_dem_step(config: DEMConfig):
         ext_f = jnp.zeros((n, 3), dtype) if force is None else force
         ext_t = jnp.zeros((n, 3), dtype) if torque is None else torque
         h = jnp.asarray(dt, dtype) / config.n_sub
-        crit = critical_time_step(config, params)
-        state = _set_error(dataclasses.replace(state, dt_crit=crit),
-                           jnp.where(h > config.dt_fraction * crit, errors.DEM_DT, 0))
+        state = dataclasses.replace(state, dt_crit=critical_time_step(config, params))
         with jax.named_scope("dem"):
             state, _ = jax.lax.scan(lambda s, _: (substep(params, h, ext_f, ext_t, s), None), state, None,
                                     length=config.n_sub)
