@@ -326,3 +326,73 @@ def test_light_stone_limit_sets_its_error_bit():
         out[ratio] = (turns, int(st.errors))
     assert out[0.5] == (0, 0)
     assert out[0.1][0] >= 2 and out[0.1][1] & errors.LIGHT_STONE
+
+
+def test_the_fluid_walls_stop_a_stone():
+    """No DEM wall is given: the Config makes the box's no-slip faces contact walls, and a
+    sphere thrown at the floor bounces off it instead of leaving the water."""
+    cfg, params, st = _scene(SPHERE, (0.06, 0.06, 0.0215), rho_s=2650.0, move=True, dt=5e-4)
+    assert len(cfg.stones.walls) == 6
+    dp = dataclasses.replace(params.stones, contact=ct.contact_params(E=1e7, h=0.2))
+    params = dataclasses.replace(params, stones=dp)
+    cfg = dataclasses.replace(cfg, stones=dataclasses.replace(cfg.stones, n_sub=dem.substeps_for(cfg.stones, dp, 5e-4)))
+    assert len(cfg.stones.walls) == 6                                   # not doubled
+    body = dataclasses.replace(st.stones.body, v=jnp.asarray([[0.0, 0.0, -0.3]]))
+    st = init_state(cfg, params, pressure=st.p, stones=dem.init_state(cfg.stones, dp, body))
+    step = jax.jit(make_step(cfg))
+    low = 1.0
+    for _ in range(40):
+        st = step(st, params)
+        low = min(low, float(st.stones.body.x[0, 2]))
+    assert int(st.errors) == 0
+    assert 0.019 < low < 0.02                         # in contact (overlap below 5 % of the radius)
+    assert float(st.stones.body.v[0, 2]) > 0          # and on its way back up
+
+
+def test_stone_box_must_end_at_the_fluid_walls():
+    clumps = shapes.pad_shapes([SPHERE], rho_s=2650.0)
+    dcfg = dem.DEMConfig(n_stones=1, capacity=1, lo=(0, 0, 0), hi=(0.12, 0.12, 0.2), cell=0.06, skin=0.002,
+                         max_neighbors=0)
+    cfg = sj.Config(shape=(24, 24, 24), boundaries=WALLS, stones=dcfg,
+                    coupling=coupling.Coupling(window=coupling.window_for(clumps, 0.005)))
+    dp = dem.DEMParams(contact=ct.contact_params(), clumps=clumps, gravity=jnp.array([0.0, 0.0, -G]))
+    params = sj.make_params(cfg, dx=0.005, dt=1e-3, stones=dp)
+    with pytest.raises(ValueError, match=r"DEMConfig.hi\[2\] = 0.2 m: the fluid's z\+ face \(no_slip\) is at 0.12 m"):
+        init_state(cfg, params, stones=dem.init_state(dcfg, dp, rigid.init_body(np.array([[0.06, 0.06, 0.06]]))))
+
+
+def test_bed_spheres_are_solid_in_the_fluid():
+    """The bed's fixed spheres enter a (their union, once): its volume is that of the parts
+    of the spheres inside the box, and the water does not flow through them."""
+    from stonejax.stones import neighbors
+    n, dx, r = 24, 0.005, 0.01
+    L = n * dx
+    xs = np.arange(0.015, L - 0.01, 0.025)
+    bed_c = np.asarray([[x, y, 0.0] for x in xs for y in xs])              # half of each inside
+    pair = np.asarray([[0.06, 0.06, 0.06], [0.072, 0.06, 0.06]])           # two that overlap
+    dcfg = dem.DEMConfig(n_stones=1, capacity=1, lo=(0, 0, -0.02), hi=(L, L, L), cell=0.03, skin=0.002,
+                         max_neighbors=0, bed_neighbors=4, cell_capacity=4)
+    clumps = shapes.pad_shapes([shapes.from_spheres([((0.0, 0.0, 0.0), 0.008)])], rho_s=2650.0)
+    centres = np.concatenate([bed_c, pair])
+    bed = neighbors.bed_table(dcfg.grid, centres, np.full(len(centres), r))
+    dp = dem.DEMParams(contact=ct.contact_params(), clumps=clumps, gravity=jnp.array([0.0, 0.0, -G]), bed=bed)
+    per = ("periodic", "periodic")
+    cfg = sj.Config(shape=(n, n, n), boundaries=(per, per, ("no_slip", "no_slip")), stones=dcfg, move_stones=False,
+                    coupling=coupling.Coupling(subcells=4, window=coupling.window_for(clumps, dx)))
+    params = sj.make_params(cfg, dx=dx, dt=1e-3, stones=dp)
+    a_bed = np.asarray(params.bed_fraction)
+    assert a_bed.min() >= 0 and a_bed.max() <= 1
+    d = 0.012
+    lens = np.pi * (2 * r - d) ** 2 * (d ** 2 + 4 * d * r) / (12 * d)
+    exact = len(bed_c) * 2 / 3 * np.pi * r ** 3 + 2 * 4 / 3 * np.pi * r ** 3 - lens
+    assert a_bed.sum() * dx ** 3 == pytest.approx(exact, rel=5e-3)
+    # a stone far from the bed in a uniform stream: the bed spheres' cells stay near rest
+    ds = dem.init_state(dcfg, dp, rigid.init_body(np.array([[0.03, 0.03, 0.1]])))
+    st = init_state(cfg, params, velocity=lambda x, y, z: (0.1 + 0 * x, 0 * x, 0 * x), stones=ds)
+    st = _run(cfg, params, st, 3)
+    u_cells = 0.5 * (np.asarray(st.u[0]) + np.roll(np.asarray(st.u[0]), -1, 0))
+    assert int(st.errors) == 0
+    # inside, the projection's correction with rho_s leaves a little after the impulsive
+    # start (measured 4.3 % of the stream); without the bed in a it would be the stream
+    assert np.abs(u_cells[a_bed > 0.999]).max() < 0.1 * 0.1
+    assert np.abs(u_cells[a_bed == 0]).max() > 0.05
