@@ -13,6 +13,7 @@ Built-in scenes (``builtin()``): held_stone, settling_sphere, shear_sphere.
 """
 from __future__ import annotations
 
+import dataclasses
 import importlib.resources
 import math
 import pathlib
@@ -147,6 +148,10 @@ def load(name_or_path, dtype=None):
         extra["wall_velocity"] = {"z+": (u, 0.0, 0.0), "z-": (-u, 0.0, 0.0)}
         rate, mid = fl["shear_rate"], size[2] / 2
         velocity = lambda x, y, z: (rate * (z - mid), 0 * x, 0 * x)
+    if not st["held"]:
+        # DEM substeps for the stiffest contact, the box's walls (which Config adds) included
+        cfg = dataclasses.replace(cfg, stones=dataclasses.replace(cfg.stones,
+                                                                  n_sub=dem.substeps_for(cfg.stones, dp, run["dt"])))
     params = make_params(cfg, dx=dx, dt=run["dt"], rho=fl["density"], mu=fl["viscosity"], rho_s=st["density"],
                          gravity=tuple(fl["gravity"]), stones=dp, dtype=dtype, **extra)
     body = rigid.init_body(np.asarray([st["position"]]), v=np.asarray([st["velocity"]]), dtype=dtype)

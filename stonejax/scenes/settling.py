@@ -1,0 +1,105 @@
+"""A sphere settling in a closed box of still water: the test of the drag that the coupling
+(5), (7), (10)-(11) gives without any drag law, against the Schiller-Naumann correlation
+
+    C_D = 24 / Re (1 + 0.15 Re^0.687),   U = sqrt(4 (s - 1) g D / (3 C_D)),   Re = U D / nu,
+
+s = rho_s / rho_w. For a chosen particle Reynolds number Re the viscosity is set to
+nu = U D / Re with U the correlation's terminal velocity, so the simulated sphere should fall
+at U in an unbounded fluid.
+
+A box slows a sphere down. ``settling`` runs one closed box W wide; ``unbounded_velocity``
+removes the walls' effect by two box widths: at the Reynolds numbers here the retardation
+is, to first order, linear in lambda = D / W (Faxen's law at low Re, a weaker one at higher
+Re), so U(W) = U_inf (1 - k lambda) and two widths give U_inf by linear extrapolation to
+lambda = 0.
+"""
+from __future__ import annotations
+
+import math
+import time
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+
+def schiller_naumann_velocity(re: float, diameter: float, ratio: float, g: float = 9.81) -> float:
+    """Terminal velocity [m/s] of the Schiller-Naumann drag at particle Reynolds number ``re``."""
+    cd = 24.0 / re * (1.0 + 0.15 * re ** 0.687)
+    return math.sqrt(4.0 / 3.0 * (ratio - 1.0) * g * diameter / cd)
+
+
+def settling_scene(re, *, d_over_dx=8.0, width=6.0, height=12.0, subcells=2, ratio=2.0, diameter=0.04,
+                   rho=1000.0, dtype=None):
+    """(config, params, state, info) of a sphere at rest near the top of a closed box
+    ``width`` x ``width`` x ``height`` diameters; ``info`` holds U_SN, nu and dt."""
+    from .. import coupling
+    from ..config import Config
+    from ..params import make_params
+    from ..state import init_state
+    from ..stones import contact as ct
+    from ..stones import dem, rigid, shapes
+
+    for name, v, low in (("re", re, 0.0), ("d_over_dx", d_over_dx, 1.0), ("width", width, 1.0),
+                         ("height", height, 3.0), ("ratio", ratio, 1.0)):
+        if not (isinstance(v, (int, float)) and math.isfinite(v) and v > low):
+            raise ValueError(f"settling_scene: {name} = {v!r}: must be a number > {low}")
+    dtype = dtype or jnp.result_type(float)
+    D = diameter
+    dx = D / d_over_dx
+    nw, nh = round(width * d_over_dx), round(height * d_over_dx)
+    U = schiller_naumann_velocity(re, D, ratio)
+    nu = U * D / re
+    dt = min(0.07 * dx ** 2 / nu, 0.2 * dx / U)       # the wake is faster than U: CFL 0.5 needs 0.2
+    clumps = shapes.pad_shapes([shapes.from_spheres([((0.0, 0.0, 0.0), D / 2)])], rho_s=rho * ratio)
+    clumps = jax.tree_util.tree_map(lambda a: a.astype(dtype) if jnp.issubdtype(a.dtype, jnp.floating) else a,
+                                    clumps)
+    Lx, Lz = nw * dx, nh * dx
+    dcfg = dem.DEMConfig(n_stones=1, capacity=1, lo=(0.0, 0.0, 0.0), hi=(Lx, Lx, Lz), cell=Lx / 2,
+                         skin=0.1 * dx, max_neighbors=0)
+    wall = ("no_slip", "no_slip")
+    cfg = Config(shape=(nw, nw, nh), boundaries=(wall, wall, wall), stones=dcfg,
+                 coupling=coupling.Coupling(subcells=subcells, window=coupling.window_for(clumps, dx)))
+    dp = dem.DEMParams(contact=ct.contact_params(dtype=dtype), clumps=clumps,
+                       gravity=jnp.asarray([0.0, 0.0, -9.81], dtype))
+    params = make_params(cfg, dx=dx, dt=dt, rho=rho, mu=rho * nu, rho_s=rho * ratio, stones=dp, dtype=dtype)
+    x0 = np.array([[Lx / 2, Lx / 2, Lz - 1.5 * D]])
+    ds = dem.init_state(dcfg, dp, rigid.init_body(x0, dtype=dtype))
+    z = (np.arange(nh) + 0.5) * dx
+    state = init_state(cfg, params, pressure=np.broadcast_to(rho * 9.81 * (Lz - z), (nw, nw, nh)), stones=ds)
+    return cfg, params, state, {"u_sn": U, "nu": nu, "dt": dt, "diameter": D}
+
+
+def settling(re, *, chunk=50, max_steps=20000, floor=2.0, **kw) -> dict:
+    """Release the sphere of ``settling_scene(re, **kw)`` and follow it until its centre is
+    ``floor`` diameters above the bottom. Returns the terminal velocity (the fastest fall:
+    the sphere speeds up monotonically and slows only near the floor) over U_SN, with the
+    velocity history, compile and run wall times [s] and the step count."""
+    from ..step import make_step
+
+    cfg, params, state, info = settling_scene(re, **kw)
+    step = make_step(cfg)
+    run = jax.jit(lambda s: jax.lax.scan(lambda c, _: (step(c, params), None), s, None, length=chunk)[0])
+    D = info["diameter"]
+    t0 = time.perf_counter()
+    run.lower(state).compile()
+    compile_s = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    ts, vs = [], []
+    steps = 0
+    while steps < max_steps:
+        state = run(state)
+        steps += chunk
+        ts.append(float(state.t))
+        vs.append(-float(state.stones.body.v[0, 2]))
+        if int(state.errors) or float(state.stones.body.x[0, 2]) < floor * D:
+            break
+    wall_s = time.perf_counter() - t0
+    return {"re": re, "u_over_usn": max(vs) / info["u_sn"], "t": ts, "v_over_usn": [v / info["u_sn"] for v in vs],
+            "errors": int(state.errors), "compile_s": compile_s, "wall_s": wall_s, "steps": steps, **info}
+
+
+def unbounded_velocity(u_narrow: float, u_wide: float, width_narrow: float, width_wide: float) -> float:
+    """U_inf from the terminal velocities in two box widths [D], linear in lambda = D / W."""
+    ln, lw = 1.0 / width_narrow, 1.0 / width_wide
+    return (u_wide * ln - u_narrow * lw) / (ln - lw)

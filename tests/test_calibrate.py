@@ -1,0 +1,187 @@
+"""Calibration of h and E: observation files, the differentiable trajectory rollout and its
+gradients against finite differences, the twin experiment, the compiled optimiser step, and
+gradients without NaN over many random impacts."""
+import dataclasses
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optax
+import pytest
+
+from stonejax import calibrate as cal
+from stonejax.scenes.bounce import bouncing_stone
+
+
+# ---------------------------------------------------------------- observation files
+
+def _obs(q=False):
+    rng = np.random.default_rng(3)
+    n = 7
+    return cal.Observations(t=np.linspace(0, 0.06, n), stone=np.r_[np.zeros(4), np.ones(3)],
+                            x=rng.normal(size=(n, 3)), q=rng.normal(size=(n, 4)) if q else None)
+
+
+@pytest.mark.parametrize("suffix", [".csv", ".h5"])
+def test_observations_round_trip(tmp_path, suffix):
+    obs = _obs(q=True)
+    path = tmp_path / f"obs{suffix}"
+    cal.save_observations(path, obs)
+    back = cal.load_observations(path)
+    np.testing.assert_array_equal(back.t, obs.t)
+    np.testing.assert_array_equal(back.stone, obs.stone)
+    np.testing.assert_array_equal(back.x, obs.x)
+    np.testing.assert_allclose(back.q, obs.q, rtol=1e-15)
+    assert back.n_stones == 2
+
+
+def test_csv_units_are_converted(tmp_path):
+    p = tmp_path / "mm.csv"
+    p.write_text("# a stone filmed at 1 kHz\n# units: t=ms, x=mm\nstone,t,x,y,z,note\n0,0,10,20,30,a\n0,1,11,20,29,b\n")
+    obs = cal.load_observations(p)
+    np.testing.assert_allclose(obs.t, [0.0, 1e-3])
+    np.testing.assert_allclose(obs.x, [[0.01, 0.02, 0.03], [0.011, 0.02, 0.029]])
+    assert obs.q is None
+
+
+@pytest.mark.parametrize("text, match", [
+    ("t,stone,x,y\n0,0,1,2\n", r"lacks the columns \['z'\]"),
+    ("t,stone,x,y,z\n0,0,1,2\n", "data row 2 has 4 fields"),
+    ("t,stone,x,y,z\n0,0,1,2,abc\n", "data row 2: a value is not a number"),
+    ("# units: t=min\nt,stone,x,y,z\n0,0,1,2,3\n", "time unit 'min'"),
+    ("t,stone,x,y,z,qw,qx\n0,0,1,2,3,1,0\n", "quaternion columns must be all"),
+    ("t,stone,x,y,z\n0,-1,1,2,3\n", "Observations.stone: must be integers >= 0"),
+    ("t,stone,x,y,z\n0,0,1,2,nan\n", "must be finite"),
+    ("t,stone,x,y,z\n", "no data rows"),
+])
+def test_malformed_observation_files_are_refused(tmp_path, text, match):
+    p = tmp_path / "bad.csv"
+    p.write_text(text)
+    with pytest.raises(ValueError, match=match):
+        cal.load_observations(p)
+
+
+def test_unknown_suffix_and_missing_file(tmp_path):
+    with pytest.raises(ValueError, match="no such file"):
+        cal.load_observations(tmp_path / "none.csv")
+    (tmp_path / "x.txt").write_text("t\n")
+    with pytest.raises(ValueError, match="unknown suffix"):
+        cal.load_observations(tmp_path / "x.txt")
+
+
+def test_interpolation_is_exact_for_uniform_motion():
+    t = jnp.linspace(0.0, 1.0, 11)
+    v = jnp.asarray([[0.3, -0.2, 0.1], [1.0, 0.0, 2.0]])
+    x = t[:, None, None] * v[None]
+    t_obs = jnp.asarray([0.05, 0.333, 0.999, 0.5])
+    stone = jnp.asarray([0, 1, 0, 1])
+    got = cal.interpolate(t, x, t_obs, stone)
+    np.testing.assert_allclose(got, t_obs[:, None] * v[stone], rtol=1e-14, atol=1e-15)
+
+
+def test_parameter_maps_are_inverse_and_bounded():
+    for tr, x in ((cal.Log(), 3.7e9), (cal.Bounded(0.0, 1.0), 0.11), (cal.Bounded(0.0, 2.0), 1.5)):
+        assert float(tr.forward(tr.inverse(x))) == pytest.approx(x, rel=1e-12)
+    assert 0.0 < float(cal.Bounded(0.0, 1.0).forward(-50.0)) < 1e-20
+    with pytest.raises(ValueError, match="must be in"):
+        cal.Bounded(0.0, 1.0).inverse(1.0)
+    with pytest.raises(ValueError, match="must be > 0"):
+        cal.Log().inverse(0.0)
+
+
+# ---------------------------------------------------------------- dry bouncing stone
+
+N_REC = 150
+
+
+@pytest.fixture(scope="module")
+def dry():
+    """A compact stone dropped 2 cm onto a rough bed on a 1:20 slope, h = 0.2, E = 1e7 Pa,
+    recorded every ~1 ms for 0.15 s (one bounce and the start of the next)."""
+    b = bouncing_stone("compact", h=0.2, E=1e7)
+    every = max(1, round(1e-3 / b.dt))
+    roll = cal.trajectory_rollout(b.step, N_REC, every)
+    t, x, q = jax.jit(roll)(b.state, b.params)
+    rng = np.random.default_rng(1)
+    obs = cal.Observations(t=np.asarray(t[1:]), stone=np.zeros(N_REC),
+                           x=np.asarray(x[1:, 0]) + 1e-5 * rng.standard_normal((N_REC, 3)))
+    return b, roll, obs, (t, x)
+
+
+def test_dry_rollout_bounces(dry):
+    b, roll, obs, (t, x) = dry
+    z = np.asarray(x[:, 0, 2])
+    assert z.argmin() > 0 and z[-1] > z.min() + 1e-3           # it came down and rebounded
+    assert float(x[-1, 0, 0] - x[0, 0, 0]) > 0.02                # and moved down the slope
+
+
+def _loss(b, roll, obs):
+    def L(h, E):
+        t, x, q = roll(b.state, cal.with_contact(b.params, {"h": h, "E": E}))
+        return cal.trajectory_loss(t, x, obs, scale=0.04)
+    return L
+
+
+def test_dry_gradients_equal_finite_differences(dry):
+    """dL/dh and dL/dE of the dry rollout (one impact on the rough bed, ~500 DEM steps) equal
+    central differences within 1e-4."""
+    b, roll, obs, _ = dry
+    L = _loss(b, roll, obs)
+    h0, E0 = 0.3, 5e6
+    gh, gE = jax.jit(jax.grad(L, argnums=(0, 1)))(h0, E0)
+    Lj = jax.jit(L)
+    fd_h = (Lj(h0 + 1e-6, E0) - Lj(h0 - 1e-6, E0)) / 2e-6
+    fd_E = (Lj(h0, E0 * (1 + 1e-6)) - Lj(h0, E0 * (1 - 1e-6))) / (2e-6 * E0)
+    assert float(gh) == pytest.approx(float(fd_h), rel=1e-4)
+    assert float(gE) == pytest.approx(float(fd_E), rel=1e-4)
+
+
+def test_twin_experiment_recovers_h_and_E(dry):
+    """Synthetic observations made with h = 0.2, E = 1e7 Pa and 10 micrometre noise; from
+    h x 2 and E x 0.2, 100 Adam steps (rate 0.05 in logit h, log E) find h within 2 % and E
+    within 10 %."""
+    b, roll, obs, _ = dry
+    r = cal.calibrate(roll, b.state, b.params, obs, {"h": 0.4, "E": 2e6}, steps=100, scale=0.04,
+                      optimizer=optax.adam(0.05))
+    assert r.values["h"] == pytest.approx(0.2, rel=0.02)
+    assert r.values["E"] == pytest.approx(1e7, rel=0.10)
+    assert r.loss.shape == (100,) and float(r.loss[-1]) < 1e-3 * float(r.loss[0])
+    assert float(r.history["h"][0]) == pytest.approx(0.4) and float(r.history["E"][0]) == pytest.approx(2e6)
+
+
+def test_the_calibration_step_compiles_once(dry):
+    b, roll, obs, _ = dry
+    short = cal.trajectory_rollout(b.step, 4, 2)
+    tr = {"h": cal.TRANSFORMS["h"]}
+    opt = optax.adam(0.05)
+    step = cal.make_calibration_step(short, dataclasses.replace(obs, t=obs.t[:3], stone=obs.stone[:3], x=obs.x[:3]),
+                                     tr, opt)
+    theta = {"h": jnp.asarray(0.1, jnp.float64)}
+    s = opt.init(theta)
+    for _ in range(3):                                   # new values, same shapes: no retrace
+        theta, s, _ = step(theta, s, b.state, b.params)
+    with pytest.raises(RuntimeError, match="traced"):    # a second trace is refused
+        step({"h": jnp.zeros(2)}, opt.init({"h": jnp.zeros(2)}), b.state, b.params)
+
+
+def test_no_nan_in_gradients_over_random_impacts():
+    """1000 spheres thrown at the rough bed from positions and velocities drawn from a seed:
+    the gradient of the final position in (h, E) is finite for every one."""
+    b = bouncing_stone("sphere", h=0.2, E=1e7)
+    rng = np.random.default_rng(42)
+    n = 1000
+    x0 = np.stack([rng.uniform(0.03, 0.2, n), rng.uniform(0.02, 0.06, n), rng.uniform(0.035, 0.06, n)], axis=1)
+    v0 = np.stack([rng.uniform(-1, 1, n), rng.uniform(-1, 1, n), rng.uniform(-1.5, 0, n)], axis=1)
+    w0 = rng.uniform(-20, 20, (n, 3))
+    roll = cal.trajectory_rollout(b.step, 40, 1, checkpoint="step")
+
+    def final(h, E, x, v, w):
+        body = dataclasses.replace(b.state.body, x=x[None], v=v[None], omega=w[None])
+        st = dataclasses.replace(b.state, body=body)
+        t, xs, q = roll(st, cal.with_contact(b.params, {"h": h, "E": E}))
+        return jnp.sum(xs[-1, 0])
+
+    g = jax.jit(jax.vmap(jax.grad(final, argnums=(0, 1)), in_axes=(None, None, 0, 0, 0)))
+    gh, gE = g(0.2, 1e7, jnp.asarray(x0), jnp.asarray(v0), jnp.asarray(w0))
+    assert bool(jnp.all(jnp.isfinite(gh))) and bool(jnp.all(jnp.isfinite(gE)))
+    assert int(jnp.sum(gh != 0)) > n // 10                   # many of them did touch the bed
