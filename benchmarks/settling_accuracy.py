@@ -5,7 +5,7 @@ at 10 mm cells).
 
 Scene (``stonejax.scenes.settling``): a sphere of twice the water's density released from rest
 in a closed box 4 D wide and 12 D tall, Re = 10 (the viscosity set from the Schiller-Naumann
-velocity), float32. The box slows the sphere: its factor f = U(4 D) / U_inf is measured once at
+velocity), float32, followed until its velocity changes by less than 0.2 % in 0.1 s. The box slows the sphere: its factor f = U(4 D) / U_inf is measured once at
 D/dx = 8, n = 2 from boxes 6 D and 8 D wide (linear in D / W), and each point's error is
 U / (f U_SN) - 1.
 
@@ -32,7 +32,8 @@ WIDTH, HEIGHT = 4.0, 12.0
 
 
 def run(d_over_dx, subcells, width=WIDTH):
-    r = settling(RE, d_over_dx=d_over_dx, subcells=subcells, width=width, height=HEIGHT, dtype=jnp.float32)
+    r = settling(RE, d_over_dx=d_over_dx, subcells=subcells, width=width, height=HEIGHT, dtype=jnp.float32,
+                 plateau=2e-3)
     if r["errors"]:
         raise RuntimeError(f"D/dx = {d_over_dx}, n = {subcells}, width {width} D: error bits {r['errors']}")
     return r

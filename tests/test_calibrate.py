@@ -185,3 +185,33 @@ def test_no_nan_in_gradients_over_random_impacts():
     gh, gE = g(0.2, 1e7, jnp.asarray(x0), jnp.asarray(v0), jnp.asarray(w0))
     assert bool(jnp.all(jnp.isfinite(gh))) and bool(jnp.all(jnp.isfinite(gE)))
     assert int(jnp.sum(gh != 0)) > n // 10                   # many of them did touch the bed
+
+
+def test_vmap_over_shapes_and_h_equals_the_loop():
+    """5 library shapes x 8 damping ratios in one vmapped program equal the 40 runs one by one
+    (each run jitted once and reused); the throughput of each is printed."""
+    import time
+
+    from stonejax.scenes.bounce import sweep
+    from stonejax.stones import LIBRARY_NAMES
+    hs = np.linspace(0.05, 0.6, 8)
+    b = sweep(sorted(LIBRARY_NAMES), hs)
+    roll = cal.trajectory_rollout(b.step, 60, 3, checkpoint=None)
+    batched = jax.jit(jax.vmap(roll))
+    one = jax.jit(roll)
+    take = lambda tree, i: jax.tree_util.tree_map(lambda a: a[i], tree)
+    _, xb, qb = batched(b.state, b.params)
+    one(take(b.state, 0), take(b.params, 0))
+    t0 = time.perf_counter()
+    _, xb, qb = jax.block_until_ready(batched(b.state, b.params))
+    t_vmap = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    loop = [one(take(b.state, i), take(b.params, i)) for i in range(40)]
+    jax.block_until_ready(loop)
+    t_loop = time.perf_counter() - t0
+    for i, (_, x, q) in enumerate(loop):
+        np.testing.assert_allclose(xb[i], x, rtol=0, atol=1e-12)
+        np.testing.assert_allclose(qb[i], q, rtol=0, atol=1e-12)
+    z = np.asarray(xb[:, :, 0, 2])
+    assert np.ptp(z[:, -1]) > 1e-3                   # the runs differ: shapes and h matter
+    print(f"40 bouncing stones: vmap {t_vmap:.3f} s, loop {t_loop:.3f} s, speed-up {t_loop / t_vmap:.1f}x")

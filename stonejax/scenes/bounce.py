@@ -91,3 +91,35 @@ def bouncing_stone(shape: str = "compact", *, diameter: float = 0.04, rho_s: flo
     p = 1000.0 * (-g[2] * (n[2] * dx - zc)[None, None, :] + g[0] * (xc - n[0] * dx / 2)[:, None, None])
     state = init_state(cfg, params, pressure=np.broadcast_to(p, n), stones=ds)
     return Bounce(step=make_step(cfg), state=state, params=params, dt=dt, config=cfg)
+
+
+def sweep(shapes, hs, **kw) -> Bounce:
+    """Dry bouncing stones of every shape in ``shapes`` (library names) with every damping
+    ratio in ``hs``, stacked along a leading batch axis (shape-major, B = len(shapes) x
+    len(hs)) for ``jax.vmap(step)``: one config (the largest neighbour capacities of them
+    all, every stone padded to the largest sphere count), one program."""
+    import jax
+
+    from ..stones import dem, library, neighbors
+
+    if kw.get("water"):
+        raise ValueError("sweep: dry scenes only (water=False)")
+    capacity = max(library(1.0)[s].n_spheres for s in shapes)
+    scenes = [bouncing_stone(s, h=float(h), capacity=capacity, **kw) for s in shapes for h in hs]
+    base = scenes[0].config
+    cfg = dataclasses.replace(base, cell=max(b.config.cell for b in scenes),
+                              max_neighbors=max(b.config.max_neighbors for b in scenes),
+                              cell_capacity=max(b.config.cell_capacity for b in scenes),
+                              bed_neighbors=max(b.config.bed_neighbors for b in scenes))
+    dt = min(b.dt for b in scenes)
+    bed = scenes[0].params.bed
+    table = neighbors.bed_table(cfg.grid, bed.centres, bed.radii)      # one bed table on the common grid
+    params = [dataclasses.replace(b.params, bed=table) for b in scenes]
+    for p, b in zip(params, scenes):
+        cfg = dem.fit_config(cfg, p, b.state.body)
+    states = [dem.init_state(cfg, p, b.state.body) for p, b in zip(params, scenes)]
+    stack = lambda *xs: jax.numpy.stack(xs)
+    state = jax.tree_util.tree_map(stack, *states)
+    params = jax.tree_util.tree_map(stack, *params)
+    advance = dem.make_dem_step(cfg)
+    return Bounce(step=lambda s, p: advance(s, p, dt), state=state, params=params, dt=dt, config=cfg)

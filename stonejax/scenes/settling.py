@@ -70,11 +70,12 @@ def settling_scene(re, *, d_over_dx=8.0, width=6.0, height=12.0, subcells=2, rat
     return cfg, params, state, {"u_sn": U, "nu": nu, "dt": dt, "diameter": D}
 
 
-def settling(re, *, chunk=50, max_steps=20000, floor=2.0, **kw) -> dict:
+def settling(re, *, chunk=50, max_steps=20000, floor=2.0, plateau=None, **kw) -> dict:
     """Release the sphere of ``settling_scene(re, **kw)`` and follow it until its centre is
-    ``floor`` diameters above the bottom. Returns the terminal velocity (the fastest fall:
-    the sphere speeds up monotonically and slows only near the floor) over U_SN, with the
-    velocity history, compile and run wall times [s] and the step count."""
+    ``floor`` diameters above the bottom (or, with ``plateau`` = tol, until its velocity
+    changed by less than tol relative over the last 0.1 s). Returns the terminal velocity
+    (the fastest fall: the sphere speeds up monotonically and slows only near the floor)
+    over U_SN, with the velocity history, compile and run wall times [s] and the step count."""
     from ..step import make_step
 
     cfg, params, state, info = settling_scene(re, **kw)
@@ -94,6 +95,10 @@ def settling(re, *, chunk=50, max_steps=20000, floor=2.0, **kw) -> dict:
         vs.append(-float(state.stones.body.v[0, 2]))
         if int(state.errors) or float(state.stones.body.x[0, 2]) < floor * D:
             break
+        if plateau is not None and ts[-1] > 0.3:
+            k = int(np.searchsorted(ts, ts[-1] - 0.1))
+            if abs(vs[-1] - vs[k]) < plateau * vs[-1]:
+                break
     wall_s = time.perf_counter() - t0
     return {"re": re, "u_over_usn": max(vs) / info["u_sn"], "t": ts, "v_over_usn": [v / info["u_sn"] for v in vs],
             "errors": int(state.errors), "compile_s": compile_s, "wall_s": wall_s, "steps": steps, **info}
