@@ -215,3 +215,24 @@ def test_vmap_over_shapes_and_h_equals_the_loop():
     z = np.asarray(xb[:, :, 0, 2])
     assert np.ptp(z[:, -1]) > 1e-3                   # the runs differ: shapes and h matter
     print(f"40 bouncing stones: vmap {t_vmap:.3f} s, loop {t_loop:.3f} s, speed-up {t_loop / t_vmap:.1f}x")
+
+
+@pytest.mark.slow
+def test_coupled_gradients_equal_finite_differences():
+    """A compact stone bouncing down the rough bed in water, 100 fluid steps with 17 DEM
+    substeps each (16 x 6 x 18 cells): dL/dh and dL/dE equal central differences within 1 %
+    (measured: 1.3e-6 and 2e-7). About 3 min on 2 cores, most of it compiling the gradient."""
+    b = bouncing_stone("compact", h=0.2, E=1e7, water=True, d_over_dx=4, length=0.16, width=0.06)
+    assert b.config.stones.n_sub > 1
+    roll = cal.trajectory_rollout(b.step, 100, 1)
+    t, x, _ = jax.jit(roll)(b.state, b.params)
+    obs = cal.Observations(t=np.asarray(t[1:]), stone=np.zeros(100), x=np.asarray(x[1:, 0]))
+    L = _loss(b, roll, obs)
+    h0, E0 = 0.3, 5e6
+    gh, gE = jax.jit(jax.grad(L, argnums=(0, 1)))(h0, E0)
+    Lj = jax.jit(L)
+    fd_h = (Lj(h0 + 1e-6, E0) - Lj(h0 - 1e-6, E0)) / 2e-6
+    fd_E = (Lj(h0, E0 * (1 + 1e-6)) - Lj(h0, E0 * (1 - 1e-6))) / (2e-6 * E0)
+    assert abs(float(gh)) > 0 and abs(float(gE)) > 0
+    assert float(gh) == pytest.approx(float(fd_h), rel=1e-2)
+    assert float(gE) == pytest.approx(float(fd_E), rel=1e-2)

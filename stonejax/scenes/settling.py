@@ -70,16 +70,18 @@ def settling_scene(re, *, d_over_dx=8.0, width=6.0, height=12.0, subcells=2, rat
     return cfg, params, state, {"u_sn": U, "nu": nu, "dt": dt, "diameter": D}
 
 
-def settling(re, *, chunk=50, max_steps=20000, floor=2.0, plateau=None, **kw) -> dict:
+def settling(re, *, chunk=None, max_steps=20000, floor=2.0, plateau=None, **kw) -> dict:
     """Release the sphere of ``settling_scene(re, **kw)`` and follow it until its centre is
     ``floor`` diameters above the bottom (or, with ``plateau`` = tol, until its velocity
     changed by less than tol relative over the last 0.1 s). Returns the terminal velocity
     (the fastest fall: the sphere speeds up monotonically and slows only near the floor)
-    over U_SN, with the velocity history, compile and run wall times [s] and the step count."""
+    over U_SN, with the velocity history, compile and run wall times [s] and the step count.
+    ``chunk``: steps between records (default: 50, or fewer to record every 0.02 s)."""
     from ..step import make_step
 
     cfg, params, state, info = settling_scene(re, **kw)
     step = make_step(cfg)
+    chunk = chunk or max(1, min(50, round(0.02 / info["dt"])))      # a record every 0.02 s at most
     run = jax.jit(lambda s: jax.lax.scan(lambda c, _: (step(c, params), None), s, None, length=chunk)[0])
     D = info["diameter"]
     t0 = time.perf_counter()
@@ -95,7 +97,7 @@ def settling(re, *, chunk=50, max_steps=20000, floor=2.0, plateau=None, **kw) ->
         vs.append(-float(state.stones.body.v[0, 2]))
         if int(state.errors) or float(state.stones.body.x[0, 2]) < floor * D:
             break
-        if plateau is not None and ts[-1] > 0.3:
+        if plateau is not None and ts[-1] - ts[0] > 0.3:
             k = int(np.searchsorted(ts, ts[-1] - 0.1))
             if abs(vs[-1] - vs[k]) < plateau * vs[-1]:
                 break
