@@ -23,17 +23,29 @@ face. The blend (5) of the predicted velocity u* on a face is
 
 rho_fl the fluid density there (water, or the water-air mixture of (4)).
 
-Force and torque (10)-(11): F = sum over faces of (a_f (-dP/dx_c) + s_f f_visc,c) dx^3 per
-component c, with P the pressure after the projection and f_visc = rho (nu + nu_t) lap u the
-viscous force density of the predictor; N = sum (x_f - x_G) x (that force), each product
-taken on the faces of its own component. For still water P is hydrostatic outside the stone,
-and the a-weighted sum of -grad P is the integral of P n over the diffuse surface: Archimedes'
-rho_w g V. The viscous term is weighted by s, the fraction of the stone grown by
-``Coupling.viscous_shell`` cells (one by default): in the sharp limit the integral of
-div(tau) over the stone is the stress tau . n on its fluid side, and the rigid inside carries
-none, so an a-weighted sum, whose ramp straddles the surface, sees about half of it (a sphere
-settling at Re 10 then fell 31 % too fast; with the shell it is within 1 % of Schiller-Naumann
-in a box 6 D wide).
+Force and torque (10)-(11). ``Coupling.force`` chooses how the integral of -grad P +
+rho (nu + nu_t) lap u over the stone's volume is evaluated:
+
+- "exchange" (default, ``exchange_force``): as the momentum the step moves between the water
+  and the stone's region, face by face with the solid fraction a: the blend (5) and the
+  projection inside the stone (a rho_s (u^{n+1} - u_s): the pressure of (10)), the
+  predictor's pressure, viscous and advective fluxes into the region (a rho_fl (u* - u^n -
+  dt g): without the predictor's gravity, the stone's own weight M g being in (8); the
+  hydrostatic part of P gives the buoyancy), and the water on the faces the stone moves into. What the stone gains the water loses, so water
+  plus stones conserve momentum to round-off (a closed periodic box: 1e-16 per step).
+- "volume" (``fluid_force``): (10)-(11) literally, F = sum over faces of (a_f (-dP/dx_c) +
+  s_f f_visc,c) dx^3, with P the pressure after the projection and s the fraction of the
+  stone grown by ``Coupling.viscous_shell`` cells (in the sharp limit the viscous integral is
+  the stress on the fluid side of the surface; an a-weighted sum sees about half of it). It
+  misses the momentum that the blend gives the water of the diffuse surface and so creates
+  momentum (40 % of a moving sphere's in 60 steps); kept to compare with the paper.
+
+Torques are the same sums of (x_f - x_G) x (the force on each face). For still water P is
+hydrostatic outside the stone and both give Archimedes' rho_w g V.
+
+Bed. The fixed spheres of a bed are solid at rest: ``bed_fraction`` computes their cell
+fraction once (the same sub-cells and ramp, the union of the spheres), and it is added to the
+stones' a and to the face fractions with zero velocity.
 """
 from __future__ import annotations
 

@@ -3,15 +3,18 @@
 Stages, in order, each under ``jax.named_scope``:
 
 0. ``solid_fraction`` (with stones) the solid fraction a of the cells and faces and the
-                   solid momentum a u_s of (7) from the stones' poses (``coupling``).
+                   solid momentum a u_s of (7) from the stones' poses (``coupling``), plus
+                   the bed's fixed fraction (``Params.bed_fraction``).
 1. ``properties``  rho and mu of the mixture, (4).
 2. ``predict``     advection, viscosity (nu + nu_t of (3)), gravity and the old pressure
                    gradient of (2) -> u*, second-order Adams-Bashforth.
    ``impose_solid`` (with stones) the blend (5) of the rigid velocity into u*.
 3. ``project``     SMAC correction: solve div((1/rho) grad phi) = div u*/dt, u = u* -
                    (dt/rho) grad phi, P += phi; continuity (1).
-   ``fluid_force`` (with stones) (10)-(11) per stone from the new pressure and the
-                   viscous force density.
+   ``fluid_force`` (with stones) (10)-(11) per stone: the momentum the step moved
+                   between the water and the stone's region (``coupling.exchange_force``,
+                   the default), or the volume integral of the new pressure gradient and
+                   viscous force density (``Coupling(force="volume")``).
 4. ``advect_vof``  transport of the liquid fraction by (6) with the projected velocity
                    (only with ``Config.free_surface``).
 5. ``dem``         (with moving stones) contacts and (8)-(9) in DEM substeps, the fluid force
