@@ -122,18 +122,22 @@ def _loss(b, roll, obs):
     return L
 
 
+def _gradient_and_differences(L, h0=0.3, E0=5e6, eps=1e-6):
+    """(dL/dh, dL/dE) by reverse mode and by central differences of relative step eps."""
+    gh, gE = jax.jit(jax.grad(L, argnums=(0, 1)))(h0, E0)
+    Lj = jax.jit(L)
+    fd_h = (Lj(h0 + eps, E0) - Lj(h0 - eps, E0)) / (2 * eps)
+    fd_E = (Lj(h0, E0 * (1 + eps)) - Lj(h0, E0 * (1 - eps))) / (2 * eps * E0)
+    return (float(gh), float(gE)), (float(fd_h), float(fd_E))
+
+
 def test_dry_gradients_equal_finite_differences(dry):
     """dL/dh and dL/dE of the dry rollout (one impact on the rough bed, ~500 DEM steps) equal
     central differences within 1e-4."""
     b, roll, obs, _ = dry
-    L = _loss(b, roll, obs)
-    h0, E0 = 0.3, 5e6
-    gh, gE = jax.jit(jax.grad(L, argnums=(0, 1)))(h0, E0)
-    Lj = jax.jit(L)
-    fd_h = (Lj(h0 + 1e-6, E0) - Lj(h0 - 1e-6, E0)) / 2e-6
-    fd_E = (Lj(h0, E0 * (1 + 1e-6)) - Lj(h0, E0 * (1 - 1e-6))) / (2e-6 * E0)
-    assert float(gh) == pytest.approx(float(fd_h), rel=1e-4)
-    assert float(gE) == pytest.approx(float(fd_E), rel=1e-4)
+    (gh, gE), (fd_h, fd_E) = _gradient_and_differences(_loss(b, roll, obs))
+    assert gh == pytest.approx(fd_h, rel=1e-4)
+    assert gE == pytest.approx(fd_E, rel=1e-4)
 
 
 def test_twin_experiment_recovers_h_and_E(dry):
@@ -227,12 +231,7 @@ def test_coupled_gradients_equal_finite_differences():
     roll = cal.trajectory_rollout(b.step, 100, 1)
     t, x, _ = jax.jit(roll)(b.state, b.params)
     obs = cal.Observations(t=np.asarray(t[1:]), stone=np.zeros(100), x=np.asarray(x[1:, 0]))
-    L = _loss(b, roll, obs)
-    h0, E0 = 0.3, 5e6
-    gh, gE = jax.jit(jax.grad(L, argnums=(0, 1)))(h0, E0)
-    Lj = jax.jit(L)
-    fd_h = (Lj(h0 + 1e-6, E0) - Lj(h0 - 1e-6, E0)) / 2e-6
-    fd_E = (Lj(h0, E0 * (1 + 1e-6)) - Lj(h0, E0 * (1 - 1e-6))) / (2e-6 * E0)
-    assert abs(float(gh)) > 0 and abs(float(gE)) > 0
-    assert float(gh) == pytest.approx(float(fd_h), rel=1e-2)
-    assert float(gE) == pytest.approx(float(fd_E), rel=1e-2)
+    (gh, gE), (fd_h, fd_E) = _gradient_and_differences(_loss(b, roll, obs))
+    assert abs(gh) > 0 and abs(gE) > 0
+    assert gh == pytest.approx(fd_h, rel=1e-2)
+    assert gE == pytest.approx(fd_E, rel=1e-2)
