@@ -145,9 +145,13 @@ class PressureSolver(eqx.Module):
 
 
 def pcg(op, b, precond, rtol, atol, max_iter):
-    """Preconditioned conjugate gradient from x = 0; stops at ||r|| <= max(rtol ||b||, atol)."""
+    """Preconditioned conjugate gradient from x = 0; stops at ||r|| <= max(rtol ||b||, atol).
+    The iteration keeps the dtype of b (a float32 solve stays float32 with x64 enabled)."""
     singular = op.singular
     b = _zero_mean(b, singular)
+    apply_op, apply_pc = op, precond
+    op = lambda v: apply_op(v).astype(v.dtype)
+    precond = lambda v: apply_pc(v).astype(v.dtype)
     bnorm = jnp.sqrt(_dot(b, b))
     tol = jnp.maximum(rtol * bnorm, atol)
     x = jnp.zeros_like(b)
