@@ -3,7 +3,7 @@ velocity against Schiller-Naumann at D/dx = 8, the box's walls removed by two bo
 (6 D and 8 D) and linear extrapolation in D / W (``scenes.settling``). float32, as a
 production run; 6 runs, about 15 min on 2 cores.
 
-Measured (exchange force, two sub-cells): U_inf / U_SN = 1.09 at Re 1, 1.006 at Re 10 and
+Measured (exchange force, two sub-cells): U_inf / U_SN = 1.09 at Re 1, 1.011 at Re 10 and
 0.955 at Re 100. The drag is right where inertia and viscosity share it and errs either way
 of it: at Re 1 the diffuse surface makes the sphere look smaller to the viscous flow, at
 Re 100 its boundary layer (about D / sqrt(Re) = 0.8 dx thick) is not resolved (README)."""
