@@ -1,7 +1,7 @@
 """A sphere settling in a closed box of still water at Re 1, 10 and 100 (slow): the terminal
 velocity against Schiller-Naumann at D/dx = 8, the box's walls removed by two box widths
 (6 D and 8 D) and linear extrapolation in D / W (``scenes.settling``). float32, as a
-production run; 6 runs, about 15 min on 2 cores.
+production run; 6 runs, about 21 min on 2 cores.
 
 Measured (exchange force, two sub-cells): U_inf / U_SN = 1.09 at Re 1, 1.011 at Re 10 and
 0.955 at Re 100. The drag is right where inertia and viscosity share it and errs either way
