@@ -143,7 +143,8 @@ def test_dry_gradients_equal_finite_differences(dry):
 def test_twin_experiment_recovers_h_and_E(dry):
     """Synthetic observations made with h = 0.2, E = 1e7 Pa and 10 micrometre noise; from
     h x 2 and E x 0.2, 100 Adam steps (rate 0.05 in logit h, log E) find h within 2 % and E
-    within 10 %."""
+    within 10 % (measured 1 % and 4 %). This holds for this noise draw (seed 1), not for every
+    one: the loss has local minima (README)."""
     b, roll, obs, _ = dry
     r = cal.calibrate(roll, b.state, b.params, obs, {"h": 0.4, "E": 2e6}, steps=100, scale=0.04,
                       optimizer=optax.adam(0.05))
