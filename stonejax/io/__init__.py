@@ -1,1 +1,7 @@
-"""Output: images of fields (HDF5/XDMF snapshots come with the scenes that need them)."""
+"""Output: HDF5 snapshots of the State (restarts, bitwise), their XDMF index for ParaView,
+the ``Output`` folder of a run, and PNG images of fields."""
+from .hdf5 import read_snapshot, write_snapshot
+from .output import Output
+from .xdmf import write_xdmf
+
+__all__ = ["Output", "read_snapshot", "write_snapshot", "write_xdmf"]
