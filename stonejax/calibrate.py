@@ -384,3 +384,121 @@ def make_calibration_step(rollout, obs, transforms, optimizer, scale=1.0, q_weig
         return optax.apply_updates(theta, updates), opt_state, loss
 
     return step
+
+
+# ----------------------------------------------------------------------------------------
+# Least squares with forward-mode Jacobians (few parameters, many residuals)
+# ----------------------------------------------------------------------------------------
+
+class LeastSquaresResult(eqx.Module):
+    """Fitted values {name: float}; their standard errors {name: float} and correlation
+    matrix (P, P) (names in sorted order) from the curvature J^T J at the optimum, scaled by
+    the residual variance; the cost history (iterations + 1,) (half the sum of squared
+    residuals, the start included); the residuals (N,) and Jacobian (N, P) in theta at the
+    optimum; the iterations taken."""
+
+    values: dict
+    std: dict
+    correlation: np.ndarray
+    cost: np.ndarray
+    residuals: np.ndarray
+    jacobian: np.ndarray
+    iterations: int
+
+
+def least_squares(residuals, init: dict, *, transforms=None, steps: int = 20, damping: float = 1e-2,
+                  tol: float = 1e-6) -> LeastSquaresResult:
+    """Levenberg-Marquardt fit of the parameters named in ``init`` minimising
+    1/2 |residuals(values)|^2, ``residuals`` a JAX function of {name: value} returning (N,).
+
+    Each iteration costs one forward-mode Jacobian (``jax.jacfwd``: P tangents carried along
+    one forward run, memory independent of the rollout's length, no checkpointing), against
+    the many reverse-mode gradients a first-order optimiser needs; for P of a few and a
+    smooth loss it converges in a handful of iterations. The parameters live in the
+    transformed space of ``TRANSFORMS`` (log E, logit h; a ``transforms`` entry overrides or
+    adds one: an identity for an unbounded nuisance parameter is ``Affine()``). The standard
+    errors are those of the linearised model (delta method): s^2 (J^T J)^-1 with
+    s^2 = |r|^2 / (N - P), mapped through the transforms' slopes; they mean something when
+    the residuals are independent and of equal spread, which a digitised curve only roughly is.
+    Stops when the relative drop of the cost is below ``tol`` or after ``steps`` iterations."""
+    if not init:
+        raise ValueError("init: name at least one parameter to fit")
+    if not (isinstance(steps, int) and steps >= 1):
+        raise ValueError(f"steps = {steps!r}: must be an integer >= 1")
+    transforms = {**TRANSFORMS, **(transforms or {})}
+    for name in init:
+        if name not in transforms:
+            raise ValueError(f"init[{name!r}]: no transform for this parameter; give one in transforms=")
+    names = sorted(init)
+    fwd = lambda th: {k: transforms[k].forward(th[i]) for i, k in enumerate(names)}
+    res = jax.jit(lambda th: residuals(fwd(th)))
+    jac = jax.jit(jax.jacfwd(lambda th: residuals(fwd(th))))
+    theta = jnp.asarray([transforms[k].inverse(init[k]) for k in names], jnp.result_type(float))
+    r = np.asarray(res(theta))
+    if not np.all(np.isfinite(r)):
+        raise ValueError(f"least_squares: residuals at the start {init} are not finite")
+    cost = [0.5 * float(r @ r)]
+    lam, it = damping, 0
+    J = np.asarray(jac(theta))
+    for it in range(1, steps + 1):
+        A, g = J.T @ J, J.T @ r
+        while True:
+            delta = np.linalg.solve(A + lam * np.diag(np.diag(A) + 1e-12 * np.trace(A)), -g)
+            trial = theta + jnp.asarray(delta, theta.dtype)
+            r_new = np.asarray(res(trial))
+            c_new = 0.5 * float(r_new @ r_new) if np.all(np.isfinite(r_new)) else np.inf
+            if c_new < cost[-1]:
+                lam = max(lam / 3.0, 1e-9)
+                break
+            lam *= 4.0
+            if lam > 1e9:
+                break
+        if not c_new < cost[-1]:
+            break
+        drop = (cost[-1] - c_new) / cost[-1]
+        theta, r = trial, r_new
+        cost.append(c_new)
+        J = np.asarray(jac(theta))
+        if drop < tol:
+            break
+    n, p = J.shape
+    s2 = float(r @ r) / max(n - p, 1)
+    cov = s2 * np.linalg.pinv(J.T @ J)
+    slope = np.asarray(jax.jacfwd(lambda th: jnp.stack([fwd(th)[k] for k in names]))(theta)).diagonal()
+    std_theta = np.sqrt(np.diag(cov))
+    corr = cov / np.outer(std_theta, std_theta)
+    values = {k: float(v) for k, v in fwd(theta).items()}
+    return LeastSquaresResult(values=values, std={k: float(abs(slope[i]) * std_theta[i]) for i, k in enumerate(names)},
+                              correlation=corr, cost=np.asarray(cost), residuals=r, jacobian=J, iterations=it)
+
+
+class Affine(eqx.Module):
+    """x = offset + scale theta: an unbounded parameter (a nuisance initial velocity)."""
+
+    offset: float = 0.0
+    scale: float = 1.0
+
+    def forward(self, theta):
+        return self.offset + self.scale * theta
+
+    def inverse(self, x):
+        return (float(x) - self.offset) / self.scale
+
+
+class LogBounded(eqx.Module):
+    """x = exp(log lo + (log hi - log lo) sigmoid(theta)): a positive parameter in (lo, hi),
+    log-spaced (E where the DEM substep was chosen for E <= hi)."""
+
+    lo: float
+    hi: float
+
+    def forward(self, theta):
+        a, b = math.log(self.lo), math.log(self.hi)
+        return jnp.exp(a + (b - a) * jax.nn.sigmoid(theta))
+
+    def inverse(self, x):
+        x = float(x)
+        if not self.lo < x < self.hi:
+            raise ValueError(f"LogBounded: value {x!r} must be in ({self.lo}, {self.hi})")
+        u = (math.log(x) - math.log(self.lo)) / (math.log(self.hi) - math.log(self.lo))
+        return math.log(u / (1.0 - u))
