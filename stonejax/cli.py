@@ -1,8 +1,208 @@
-"""The ``stonejax`` command line: ``stonejax demo``."""
+"""The ``stonejax`` command line.
+
+  stonejax run SCENE [--out DIR] [--set table.key=value ...] [--steps N | --t-end T]
+               [--every K] [--restart [SNAPSHOT]] [--float32]
+  stonejax plot DIR
+  stonejax demo [--out DIR] [--n N]
+
+``run`` advances a scene file (a built-in name or a .toml path; ``stonejax.scenes.files``)
+and writes into DIR: HDF5 snapshots every K steps with the XDMF index ``fields.xdmf``
+(``stonejax.io``), the stones' trajectory ``trajectory.csv`` (``calibrate.load_observations``
+reads it back) and ``run.json`` (steps, wall time, error bits). ``--restart`` continues from
+the newest snapshot in DIR (or the one named) and reproduces the uninterrupted run bitwise
+on the same device and dtype; a snapshot of another scene (or other overrides) is refused.
+Bad input (an unknown key, a value of the wrong type or out of range, an output path that is
+a file) is refused with one line naming it, before anything is computed or written.
+"""
 from __future__ import annotations
 
 import argparse
+import json
+import math
+import os
+import pathlib
 import sys
+import time
+
+TRAJECTORY = "trajectory.csv"
+
+
+class _Progress:
+    """Physical time, steps per second and ETA on stderr: one updating line on a terminal,
+    a line per tenth of the run otherwise."""
+
+    def __init__(self, total_steps, dt, start_step=0, stream=None):
+        self.total, self.dt, self.start = total_steps, dt, start_step
+        self.stream = stream or sys.stderr
+        self.tty = hasattr(self.stream, "isatty") and self.stream.isatty()
+        self.t0 = time.perf_counter()
+        self.next_tenth = 1
+
+    def __call__(self, step, compile_done=True):
+        done = step - self.start
+        todo = self.total - self.start
+        wall = time.perf_counter() - self.t0
+        rate = done / wall if wall > 0 else 0.0
+        eta = (self.total - step) / rate if rate > 0 else float("nan")
+        line = (f"t = {step * self.dt:.4g} s / {self.total * self.dt:.4g} s  step {step}/{self.total}  "
+                f"{rate:.1f} steps/s  ETA {eta:.0f} s")
+        if self.tty:
+            self.stream.write("\r" + line.ljust(78))
+            if step >= self.total:
+                self.stream.write("\n")
+        elif todo > 0 and (done * 10 >= self.next_tenth * todo or step >= self.total):
+            self.stream.write(line + "\n")
+            self.next_tenth = done * 10 // todo + 1
+        self.stream.flush()
+
+
+def _trajectory_rows(state):
+    body = state.stones.body if getattr(state, "stones", None) is not None else None
+    if body is None:
+        return []
+    import numpy as np
+    t = float(state.t)
+    x, q = np.asarray(body.x, float), np.asarray(body.q, float)
+    return [(t, k, *x[k], *q[k]) for k in range(x.shape[0])]
+
+
+def _write_trajectory(path, rows):
+    from .io.hdf5 import atomic_path
+    with atomic_path(path) as tmp, open(tmp, "w") as fh:
+        fh.write("# units: t=s, x=m\nt,stone,x,y,z,qw,qx,qy,qz\n")
+        for r in rows:
+            fh.write(f"{r[0]!r},{int(r[1])}," + ",".join(repr(float(v)) for v in r[2:]) + "\n")
+
+
+def _read_trajectory(path, t_max):
+    """Rows of an earlier run's trajectory up to time ``t_max`` (the restart's)."""
+    rows = []
+    if not path.exists():
+        return rows
+    for line in path.read_text().splitlines():
+        if not line or line.startswith("#") or line.startswith("t,"):
+            continue
+        v = line.split(",")
+        if float(v[0]) <= t_max * (1 + 1e-12):
+            rows.append((float(v[0]), int(v[1]), *map(float, v[2:])))
+    return rows
+
+
+def _same_scene(snapshot, spec):
+    """Refuse a snapshot written by another scene (or other overrides), naming the first key
+    that differs."""
+    import h5py
+    try:
+        with h5py.File(snapshot, "r") as f:
+            saved = json.loads(f.attrs.get("scene", "null"))
+    except (OSError, ValueError):
+        raise ValueError(f"--restart {snapshot}: not a stonejax snapshot") from None
+    if not isinstance(saved, dict):
+        raise ValueError(f"--restart {snapshot}: the snapshot names no scene")
+    for table in sorted(set(spec) | set(saved)):
+        for key in sorted(set(spec.get(table, {})) | set(saved.get(table, {}))):
+            a, b = saved.get(table, {}).get(key), spec.get(table, {}).get(key)
+            if a != b:
+                raise ValueError(f"--restart {snapshot}: snapshot from another scene: [{table}] {key} is "
+                                 f"{a!r} there, {b!r} here")
+
+
+def run_scene(scene, out, *, overrides=(), steps=None, t_end=None, every=None, restart=None, float32=False,
+              progress=True):
+    """The ``run`` command as a function; returns the summary it writes to ``run.json``."""
+    import jax
+
+    if not float32:
+        jax.config.update("jax_enable_x64", True)
+    import jax.numpy as jnp
+
+    from .errors import SimulationError
+    from .io import Output, read_snapshot
+    from .rollout import rollout
+    from .scenes import files
+    from .step import make_step
+
+    out = pathlib.Path(out)
+    if out.exists() and not out.is_dir():
+        raise ValueError(f"--out {out}: exists and is not a folder")
+    spec = files.read(scene, overrides)                         # every check before any compute
+    dtype = jnp.float32 if float32 else jnp.float64
+    cfg, params, state, run = files.load(scene, dtype=dtype, overrides=overrides)
+    dt = float(params.dt)
+    if steps is not None and t_end is not None:
+        raise ValueError("give --steps or --t-end, not both")
+    if steps is not None and not (isinstance(steps, int) and steps >= 0):
+        raise ValueError(f"--steps {steps!r}: must be an integer >= 0")
+    if t_end is not None and not (math.isfinite(t_end) and t_end >= 0):
+        raise ValueError(f"--t-end {t_end!r}: must be a time >= 0 [s]")
+    total = steps if steps is not None else (math.ceil(t_end / dt - 1e-9) if t_end is not None else run["steps"])
+    every = every or max(1, total // 10) or 1
+    if not (isinstance(every, int) and every >= 1):
+        raise ValueError(f"--every {every!r}: must be an integer >= 1 (steps between snapshots)")
+    scene_id = json.dumps(spec, sort_keys=True)
+    attrs = {"scene": scene_id, "scene_name": spec["scene"]["name"] or str(scene), "dtype": str(jnp.dtype(dtype)),
+             "platform": jax.devices()[0].platform}
+    output = Output(out, every=every, attrs=attrs, dx=float(params.dx))
+    traj = out / TRAJECTORY
+    rows = []
+    if restart is not None:
+        snap = output.latest() if restart is True else pathlib.Path(restart)
+        if snap is None:
+            raise ValueError(f"--restart: no snapshot in {out}")
+        _same_scene(snap, spec)
+        state = read_snapshot(snap, state, expect={"scene": scene_id, "dtype": attrs["dtype"]})
+        rows = _read_trajectory(traj, float(state.t))
+    else:
+        rows = _trajectory_rows(state)
+        output.maybe_write(state)
+    step = make_step(cfg)
+    bar = _Progress(total, dt, int(state.step)) if progress else None
+    t0 = time.perf_counter()
+    error = None
+    while int(state.step) < total:
+        k = min(every - int(state.step) % every, total - int(state.step))
+        try:
+            state = rollout(step, state, params, k, chunk=k)
+        except SimulationError as e:
+            error = str(e)
+            break
+        rows += _trajectory_rows(state)
+        output.maybe_write(state)
+        if bar:
+            bar(int(state.step))
+    wall = time.perf_counter() - t0
+    if int(state.step) % every and error is None:
+        from .io import write_snapshot
+        write_snapshot(out / f"snap_{int(state.step):08d}.h5", state, attrs={**output.attrs})
+        output.write_index(tuple(state.p.shape))
+    if rows:
+        _write_trajectory(traj, rows)
+    summary = {"scene": attrs["scene_name"], "steps": int(state.step), "t": float(state.t), "dt": dt,
+               "wall_s": wall, "errors": int(state.errors), "error": error, "platform": attrs["platform"],
+               "dtype": attrs["dtype"], "cells": list(cfg.shape)}
+    from .io.hdf5 import atomic_path
+    with atomic_path(out / "run.json") as tmp:
+        tmp.write_text(json.dumps(summary, indent=1) + "\n")
+    return summary
+
+
+def plot_run(folder):
+    """The ``plot`` command: ``trajectory.png`` (x-z and x-y of every stone) from a run's
+    ``trajectory.csv``; returns the paths written."""
+    import numpy as np
+
+    from .io.plot import trajectory_png
+
+    folder = pathlib.Path(folder)
+    path = folder / TRAJECTORY
+    if not path.is_file():
+        raise ValueError(f"{folder}: no {TRAJECTORY} (the output folder of `stonejax run`)")
+    rows = np.asarray(_read_trajectory(path, math.inf), float)
+    if rows.size == 0:
+        raise ValueError(f"{path}: no rows")
+    png = folder / "trajectory.png"
+    trajectory_png(png, rows[:, 0], rows[:, 1].astype(int), rows[:, 2:5])
+    return [png]
 
 
 def main(argv=None):
@@ -11,12 +211,41 @@ def main(argv=None):
     demo = sub.add_parser("demo", help="lid-driven cavity at Re 100 against Ghia et al. (1982)")
     demo.add_argument("--out", default="stonejax-demo", help="output folder (default: stonejax-demo)")
     demo.add_argument("--n", type=int, default=48, help="cells across the cavity (default 48)")
+    run = sub.add_parser("run", help="run a scene file and write snapshots, the trajectory and a summary")
+    run.add_argument("scene", help="a built-in scene name or a .toml file")
+    run.add_argument("--out", default=None, help="output folder (default: the scene's name)")
+    run.add_argument("--set", action="append", default=[], metavar="TABLE.KEY=VALUE",
+                     help="override a scene value (repeatable), e.g. --set run.dt=5e-4")
+    length = run.add_mutually_exclusive_group()
+    length.add_argument("--steps", type=int, default=None, help="steps to run (default: the scene's run.steps)")
+    length.add_argument("--t-end", type=float, default=None, help="physical end time [s]")
+    run.add_argument("--every", type=int, default=None, help="steps between snapshots (default: a tenth of the run)")
+    run.add_argument("--restart", nargs="?", const=True, default=None, metavar="SNAPSHOT",
+                     help="continue from the newest snapshot in --out, or from SNAPSHOT")
+    run.add_argument("--float32", action="store_true", help="single precision (default float64)")
+    plot = sub.add_parser("plot", help="trajectory.png from the output folder of `stonejax run`")
+    plot.add_argument("folder")
     args = parser.parse_args(argv)
-    if args.command == "demo":
-        if args.n < 8:
-            parser.error(f"--n {args.n}: must be >= 8")
-        from .demo import run_demo
-        run_demo(args.out, n=args.n)
+    try:
+        if args.command == "demo":
+            if args.n < 8:
+                parser.error(f"--n {args.n}: must be >= 8")
+            from .demo import run_demo
+            run_demo(args.out, n=args.n)
+        elif args.command == "run":
+            out = args.out or pathlib.Path(str(args.scene)).stem
+            summary = run_scene(args.scene, out, overrides=args.set, steps=args.steps, t_end=args.t_end,
+                                every=args.every, restart=args.restart, float32=args.float32)
+            print(json.dumps(summary))
+            if summary["error"]:
+                print(f"stonejax: the run stopped: {summary['error']}", file=sys.stderr)
+                return 1
+        elif args.command == "plot":
+            for p in plot_run(args.folder):
+                print(f"wrote {p}")
+    except (ValueError, FileNotFoundError) as e:
+        print(f"stonejax {args.command}: error: {e}", file=sys.stderr)
+        return 2
     return 0
 
 

@@ -88,13 +88,34 @@ def _check(where, kind, rule, value):
     raise AssertionError(kind)
 
 
-def read(name_or_path) -> dict:
-    """The checked scene as a dict of tables (defaults filled in)."""
+def apply_overrides(raw: dict, overrides, where: str) -> dict:
+    """``raw`` with each "table.key=value" of ``overrides`` set (the value read as a TOML
+    value: 0.5, [1, 2, 3], true, "text"; a bare word is taken as a string)."""
+    raw = {k: dict(v) if isinstance(v, dict) else v for k, v in raw.items()}
+    for item in overrides or ():
+        name, eq, value = str(item).partition("=")
+        table, dot, key = name.strip().partition(".")
+        if not (eq and dot and table and key):
+            raise ValueError(f"--set {item!r}: must be table.key=value (e.g. run.steps=200)")
+        try:
+            parsed = tomllib.loads(f"v = {value.strip()}")["v"]
+        except tomllib.TOMLDecodeError:
+            parsed = value.strip()
+        if table not in _SCHEMA:
+            raise ValueError(f"{where}: --set {name}: unknown table [{table}]; tables are {list(_SCHEMA)}")
+        raw.setdefault(table, {})[key.strip()] = parsed
+    return raw
+
+
+def read(name_or_path, overrides=()) -> dict:
+    """The checked scene as a dict of tables (defaults filled in), with ``overrides``
+    ("table.key=value", ``apply_overrides``) applied before the checks."""
     text, where = _text(name_or_path)
     try:
         raw = tomllib.loads(text)
     except tomllib.TOMLDecodeError as e:
         raise ValueError(f"{where}: not valid TOML ({e})") from None
+    raw = apply_overrides(raw, overrides, where)
     for table in raw:
         if table not in _SCHEMA:
             raise ValueError(f"{where}: unknown table [{table}]; tables are {list(_SCHEMA)}")
@@ -117,8 +138,9 @@ def read(name_or_path) -> dict:
     return out
 
 
-def load(name_or_path, dtype=None):
-    """(config, params, state, run) of a scene: ``run`` holds dt [s] and steps."""
+def load(name_or_path, dtype=None, overrides=()):
+    """(config, params, state, run) of a scene: ``run`` holds dt [s] and steps.
+    ``overrides``: "table.key=value" items applied before the checks (``read``)."""
     from .. import coupling
     from ..config import Config
     from ..params import make_params
@@ -126,7 +148,7 @@ def load(name_or_path, dtype=None):
     from ..stones import contact as ct
     from ..stones import dem, library, pad_shapes, rigid
 
-    s = read(name_or_path)
+    s = read(name_or_path, overrides)
     g, fl, st, run = s["grid"], s["fluid"], s["stone"], s["run"]
     dtype = dtype or jnp.result_type(float)
     dx = g["dx"]

@@ -1,0 +1,63 @@
+"""Trajectory charts as PNG: side view (x-z) above plan view (x-y) of every stone, the
+paper's Figures 11-12. With matplotlib installed the chart has axes and labels; without it a
+plain raster (``io.png``) is drawn, one colour per stone, each panel scaled to the data with
+equal axes, so the command line needs nothing beyond the package's dependencies.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from .png import write_png
+
+_COLOURS = np.array([[31, 119, 180], [214, 39, 40], [44, 160, 44], [148, 103, 189], [255, 127, 14],
+                     [23, 190, 207], [140, 86, 75], [227, 119, 194]], np.uint8)
+
+
+def trajectory_png(path, t, stone, x, *, title=None):
+    """Write the chart of positions ``x`` (N, 3) [m] of stones ``stone`` (N,) at times ``t``."""
+    t, stone, x = np.asarray(t, float), np.asarray(stone, int), np.asarray(x, float)
+    try:
+        import matplotlib
+        matplotlib.use("Agg")
+        import matplotlib.pyplot as plt
+    except ImportError:
+        return _raster(path, t, stone, x)
+    fig, ax = plt.subplots(2, 1, figsize=(9, 6), sharex=True)
+    for k in np.unique(stone):
+        m = stone == k
+        order = np.argsort(t[m])
+        ax[0].plot(x[m, 0][order], x[m, 2][order], lw=1, label=f"stone {k}")
+        ax[1].plot(x[m, 0][order], x[m, 1][order], lw=1)
+    ax[0].set_ylabel("z [m]")
+    ax[1].set_ylabel("y [m]")
+    ax[1].set_xlabel("x [m]")
+    ax[0].set_title(title or "trajectories: side view (x-z) and plan view (x-y)")
+    if len(np.unique(stone)) <= 8:
+        ax[0].legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+    return path
+
+
+def _raster(path, t, stone, x, width=900, height=300, pad=12):
+    panels = []
+    for a in (2, 1):
+        img = np.full((height, width, 3), 255, np.uint8)
+        img[[0, -1], :] = 120
+        img[:, [0, -1]] = 120
+        lo = np.array([x[:, 0].min(), x[:, a].min()])
+        span = np.maximum(np.array([x[:, 0].max(), x[:, a].max()]) - lo, 1e-12)
+        s = min((width - 2 * pad) / span[0], (height - 2 * pad) / span[1])
+        for i, k in enumerate(np.unique(stone)):
+            m = stone == k
+            p = x[m][np.argsort(t[m])][:, [0, a]]
+            for p0, p1 in zip(p[:-1], p[1:]):
+                n = int(max(2, np.abs(p1 - p0).max() * s * 2))
+                for w in np.linspace(0.0, 1.0, n):
+                    q = (p0 + w * (p1 - p0) - lo) * s
+                    c, r = int(pad + q[0]), int(height - pad - q[1])
+                    img[max(r - 1, 0):r + 1, max(c - 1, 0):c + 1] = _COLOURS[i % len(_COLOURS)]
+        panels.append(img)
+    write_png(path, np.concatenate([panels[0], np.full((8, width, 3), 255, np.uint8), panels[1]]))
+    return path
