@@ -25,6 +25,7 @@ import sys
 import time
 
 TRAJECTORY = "trajectory.csv"
+RECORD_EVERY = 10       # steps between trajectory records (or the snapshot interval, if it does not divide it)
 
 
 class _Progress:
@@ -136,7 +137,7 @@ def run_scene(scene, out, *, overrides=(), steps=None, t_end=None, every=None, r
     if t_end is not None and not (math.isfinite(t_end) and t_end >= 0):
         raise ValueError(f"--t-end {t_end!r}: must be a time >= 0 [s]")
     total = steps if steps is not None else (math.ceil(t_end / dt - 1e-9) if t_end is not None else run["steps"])
-    every = every or max(1, total // 10) or 1
+    every = every or RECORD_EVERY * max(1, round(total / 10 / RECORD_EVERY))
     if not (isinstance(every, int) and every >= 1):
         raise ValueError(f"--every {every!r}: must be an integer >= 1 (steps between snapshots)")
     scene_id = json.dumps(spec, sort_keys=True)
@@ -157,10 +158,12 @@ def run_scene(scene, out, *, overrides=(), steps=None, t_end=None, every=None, r
         output.maybe_write(state)
     step = make_step(cfg)
     bar = _Progress(total, dt, int(state.step)) if progress else None
+    record = math.gcd(every, RECORD_EVERY)          # steps per compiled chunk: a record each
+    stop_x = run.get("stop_x")
     t0 = time.perf_counter()
-    error = None
+    error = stopped = None
     while int(state.step) < total:
-        k = min(every - int(state.step) % every, total - int(state.step))
+        k = min(record, total - int(state.step))
         try:
             state = rollout(step, state, params, k, chunk=k)
         except SimulationError as e:
@@ -170,14 +173,17 @@ def run_scene(scene, out, *, overrides=(), steps=None, t_end=None, every=None, r
         output.maybe_write(state)
         if bar:
             bar(int(state.step))
+        if stop_x is not None and float(jnp.max(state.stones.body.x[:, 0])) > stop_x:
+            stopped = f"a stone reached x = {stop_x:.3g} m, the downstream end of the reach, at t = {float(state.t):.4g} s"
+            break
     wall = time.perf_counter() - t0
-    if int(state.step) % every and error is None:
+    if int(state.step) % every and error is None and int(state.step) > 0:
         from .io import write_snapshot
         write_snapshot(out / f"snap_{int(state.step):08d}.h5", state, attrs={**output.attrs})
         output.write_index(tuple(state.p.shape))
     if rows:
         _write_trajectory(traj, rows)
-    summary = {"scene": attrs["scene_name"], "steps": int(state.step), "t": float(state.t), "dt": dt,
+    summary = {"scene": attrs["scene_name"], "steps": int(state.step), "t": float(state.t), "dt": dt, "stopped": stopped,
                "wall_s": wall, "errors": int(state.errors), "error": error, "platform": attrs["platform"],
                "dtype": attrs["dtype"], "cells": list(cfg.shape)}
     from .io.hdf5 import atomic_path
@@ -208,9 +214,13 @@ def plot_run(folder):
 def main(argv=None):
     parser = argparse.ArgumentParser(prog="stonejax", description="stones moving in rivers, in JAX")
     sub = parser.add_subparsers(dest="command", required=True)
-    demo = sub.add_parser("demo", help="lid-driven cavity at Re 100 against Ghia et al. (1982)")
+    demo = sub.add_parser("demo", help="one stone in the paper's channel on a short reach (or: demo cavity)")
+    demo.add_argument("which", nargs="?", default="one_stone", choices=("one_stone", "cavity"),
+                      help="one_stone (default): a shaped stone on a 2 m reach, 1 s, float32; cavity: the "
+                           "lid-driven cavity at Re 100 against Ghia et al. (1982)")
     demo.add_argument("--out", default="stonejax-demo", help="output folder (default: stonejax-demo)")
-    demo.add_argument("--n", type=int, default=48, help="cells across the cavity (default 48)")
+    demo.add_argument("--n", type=int, default=48, help="cavity: cells across (default 48)")
+    demo.add_argument("--t-end", type=float, default=1.0, help="one_stone: physical time [s] (default 1)")
     run = sub.add_parser("run", help="run a scene file and write snapshots, the trajectory and a summary")
     run.add_argument("scene", help="a built-in scene name or a .toml file")
     run.add_argument("--out", default=None, help="output folder (default: the scene's name)")
@@ -230,8 +240,12 @@ def main(argv=None):
         if args.command == "demo":
             if args.n < 8:
                 parser.error(f"--n {args.n}: must be >= 8")
-            from .demo import run_demo
-            run_demo(args.out, n=args.n)
+            if args.which == "cavity":
+                from .demo import run_demo
+                run_demo(args.out, n=args.n)
+            else:
+                from .demo import run_one_stone
+                run_one_stone(args.out, t_end=args.t_end)
         elif args.command == "run":
             out = args.out or pathlib.Path(str(args.scene)).stem
             summary = run_scene(args.scene, out, overrides=args.set, steps=args.steps, t_end=args.t_end,

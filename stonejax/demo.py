@@ -44,3 +44,31 @@ def run_demo(out_dir="stonejax-demo", n=48, reynolds=100, t_end=12.0):
     write_png(path, rgb, scale=max(1, 384 // n))
     print(f"wrote {path}")
     return dev
+
+
+def run_one_stone(out_dir="stonejax-demo", t_end=1.0, length=2.0):
+    """The default demo: the ``one_stone`` scene (a shaped stone released on the rough bed of
+    the paper's 1:20 channel carrying 0.5 m3/s) on a ``length`` m reach for ``t_end`` s in
+    float32; writes snapshots, ``fields.xdmf``, ``trajectory.csv`` and ``trajectory.png`` and
+    prints the stone's travel."""
+    from .cli import plot_run, run_scene
+
+    print(f"one stone in the paper's channel (slope 1:20, 0.5 m3/s over an assumed 1 m width), a {length:g} m "
+          f"reach, {t_end:g} s, float32")
+    summary = run_scene("one_stone", out_dir, overrides=[f"channel.length={length}", f"run.t_end={t_end}"],
+                        float32=True)
+    rows = np.loadtxt(os.path.join(out_dir, "trajectory.csv"), delimiter=",", skiprows=2, ndmin=2)
+    t, x = rows[:, 0], rows[:, 2:5]
+    moved = x[-1, 0] - x[0, 0]
+    print(f"{summary['steps']} steps of {summary['dt'] * 1e3:.3g} ms on {summary['cells']} cells in "
+          f"{summary['wall_s']:.0f} s ({summary['steps'] / max(summary['wall_s'], 1e-9):.1f} steps/s, "
+          f"{summary['platform']}); the stone travelled {moved:.3f} m (mean {moved / max(t[-1] - t[0], 1e-12):.2f} m/s), "
+          f"lateral spread (std of y) {np.std(x[:, 1]) * 1e3:.1f} mm, height above its start in "
+          f"[{(x[:, 2].min() - x[0, 2]) * 1e3:.1f}, {(x[:, 2].max() - x[0, 2]) * 1e3:.1f}] mm")
+    if summary["stopped"]:
+        print(summary["stopped"])
+    if summary["error"]:
+        print(f"the run stopped: {summary['error']}")
+    for p in plot_run(out_dir):
+        print(f"wrote {p} and {os.path.join(out_dir, 'fields.xdmf')} (open it in ParaView)")
+    return summary

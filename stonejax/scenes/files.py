@@ -34,6 +34,22 @@ _SCHEMA = {
 }
 
 
+# channel scenes (``stonejax.scenes.channel``): a file with a [channel] table
+_CHANNEL_SCHEMA = {
+    "scene": {"name": (str, None, ""), "description": (str, None, "")},
+    "channel": {"length": (float, "> 0", 2.0), "width": (float, "> 0", 0.3), "dx": (float, "> 0", 0.02),
+                "slope": (float, "(0, 1]", 0.05), "discharge": (float, "> 0", 0.5),
+                "channel_width": (float, "> 0", 1.0), "air": (float, "> 0", 0.5)},
+    "bed": {"radius_min": (float, "> 0", 0.015), "radius_max": (float, "> 0", 0.025),
+            "top_range": (float, ">= 0", 0.02), "seed": (int, ">= 0", 0)},
+    "stones": {"shapes": ("shapes", None, ["compact"]), "diameters": ("positives", None, [0.06]),
+               "density": (float, "> 0", 2650.0), "release_x": (float, "> 0", 0.3), "subcells": (int, ">= 1", 2)},
+    "contact": {"law": (str, ("linear", "hertz"), "linear"), "E": (float, "> 0", 5e7), "h": (float, "[0, 1)", 0.11),
+                "mu": (float, ">= 0", 0.5)},
+    "run": {"t_end": (float, "> 0", 1.0), "cfl": (float, "> 0", 0.3), "seed": (int, ">= 0", 0)},
+}
+
+
 def builtin() -> list[str]:
     """Names of the scene files shipped with the package."""
     root = importlib.resources.files("stonejax").joinpath("scenes")
@@ -74,7 +90,20 @@ def _check(where, kind, rule, value):
             raise bad("must be > 0")
         if rule in (">= 0", ">= 1") and not value >= float(rule[-1]):
             raise bad(f"must be {rule}")
+        if rule == "(0, 1]" and not 0 < value <= 1:
+            raise bad("must be in (0, 1]")
+        if rule == "[0, 1)" and not 0 <= value < 1:
+            raise bad("must be in [0, 1)")
         return kind(value)
+    if kind == "shapes":
+        if not (isinstance(value, list) and value and all(isinstance(v, str) and v in LIBRARY_NAMES for v in value)):
+            raise bad(f"must be a non-empty list of library shapes, each one of {list(LIBRARY_NAMES)}")
+        return list(value)
+    if kind == "positives":
+        if not (isinstance(value, list) and value and all(isinstance(v, (int, float)) and not isinstance(v, bool)
+                                                          and math.isfinite(v) and v > 0 for v in value)):
+            raise bad("must be a non-empty list of numbers > 0")
+        return [float(v) for v in value]
     if kind == "vec3":
         if not (isinstance(value, list) and len(value) == 3 and all(isinstance(v, (int, float)) and
                                                                     not isinstance(v, bool) for v in value)):
@@ -88,7 +117,7 @@ def _check(where, kind, rule, value):
     raise AssertionError(kind)
 
 
-def apply_overrides(raw: dict, overrides, where: str) -> dict:
+def apply_overrides(raw: dict, overrides, where: str, schema=None) -> dict:
     """``raw`` with each "table.key=value" of ``overrides`` set (the value read as a TOML
     value: 0.5, [1, 2, 3], true, "text"; a bare word is taken as a string)."""
     raw = {k: dict(v) if isinstance(v, dict) else v for k, v in raw.items()}
@@ -101,8 +130,9 @@ def apply_overrides(raw: dict, overrides, where: str) -> dict:
             parsed = tomllib.loads(f"v = {value.strip()}")["v"]
         except tomllib.TOMLDecodeError:
             parsed = value.strip()
-        if table not in _SCHEMA:
-            raise ValueError(f"{where}: --set {name}: unknown table [{table}]; tables are {list(_SCHEMA)}")
+        schema = schema or _SCHEMA
+        if table not in schema:
+            raise ValueError(f"{where}: --set {name}: unknown table [{table}]; tables are {list(schema)}")
         raw.setdefault(table, {})[key.strip()] = parsed
     return raw
 
@@ -115,12 +145,13 @@ def read(name_or_path, overrides=()) -> dict:
         raw = tomllib.loads(text)
     except tomllib.TOMLDecodeError as e:
         raise ValueError(f"{where}: not valid TOML ({e})") from None
-    raw = apply_overrides(raw, overrides, where)
+    schema = _CHANNEL_SCHEMA if "channel" in raw else _SCHEMA
+    raw = apply_overrides(raw, overrides, where, schema)
     for table in raw:
-        if table not in _SCHEMA:
-            raise ValueError(f"{where}: unknown table [{table}]; tables are {list(_SCHEMA)}")
+        if table not in schema:
+            raise ValueError(f"{where}: unknown table [{table}]; tables are {list(schema)}")
     out = {}
-    for table, keys in _SCHEMA.items():
+    for table, keys in schema.items():
         got = raw.get(table, {})
         if not isinstance(got, dict):
             raise ValueError(f"{where}: [{table}] must be a table")
@@ -149,6 +180,9 @@ def load(name_or_path, dtype=None, overrides=()):
     from ..stones import dem, library, pad_shapes, rigid
 
     s = read(name_or_path, overrides)
+    if "channel" in s:
+        from .channel import from_spec
+        return from_spec(s, dtype)
     g, fl, st, run = s["grid"], s["fluid"], s["stone"], s["run"]
     dtype = dtype or jnp.result_type(float)
     dx = g["dx"]
