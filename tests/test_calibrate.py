@@ -236,3 +236,58 @@ def test_coupled_gradients_equal_finite_differences():
     assert abs(gh) > 0 and abs(gE) > 0
     assert gh == pytest.approx(fd_h, rel=1e-2)
     assert gE == pytest.approx(fd_E, rel=1e-2)
+
+
+# ---------------------------------------------------------------- least squares (Levenberg-Marquardt)
+
+def test_least_squares_recovers_a_damped_oscillation_and_its_standard_errors():
+    """A damped cosine with known parameters and Gaussian noise: the fit recovers them, and the
+    standard errors from J^T J agree with the spread over 40 noise draws within 30 %."""
+    t = jnp.linspace(0.0, 1.0, 60)
+    truth = {"h": 0.3, "E": 12.0}
+    model = lambda v: jnp.exp(-v["h"] * 6.0 * t) * jnp.cos(v["E"] * t)
+    rng = np.random.default_rng(5)
+    fits, stds = [], []
+    for _ in range(40):
+        y = model(truth) + 0.02 * rng.standard_normal(t.shape)
+        r = cal.least_squares(lambda v, y=y: model(v) - y, {"h": 0.5, "E": 10.0}, steps=30)
+        fits.append([r.values["h"], r.values["E"]])
+        stds.append([r.std["h"], r.std["E"]])
+        assert r.cost[-1] < r.cost[0]
+    fits, stds = np.asarray(fits), np.asarray(stds)
+    np.testing.assert_allclose(fits.mean(axis=0), [0.3, 12.0], rtol=0.02)
+    np.testing.assert_allclose(stds.mean(axis=0) / fits.std(axis=0), 1.0, atol=0.3)
+
+
+def test_least_squares_refuses_bad_input():
+    with pytest.raises(ValueError, match="init"):
+        cal.least_squares(lambda v: jnp.zeros(3), {})
+    with pytest.raises(ValueError, match="no transform"):
+        cal.least_squares(lambda v: jnp.zeros(3), {"speed": 1.0})
+    with pytest.raises(ValueError, match="not finite"):
+        cal.least_squares(lambda v: jnp.full(3, jnp.nan), {"h": 0.5})
+    with pytest.raises(ValueError, match="LogBounded"):
+        cal.LogBounded(1.0, 10.0).inverse(20.0)
+
+
+# ---------------------------------------------------------------- a real measurement (slow)
+
+@pytest.mark.slow
+def test_gondret_bounce_fit_reproduces_apex_and_contact_times():
+    """Gondret, Lance & Petit (2002), St = 152, fluid resolved at D/dx = 4: the fitted h
+    reproduces the first rebound's apex within 10 % and the first three contact times within
+    5 % (times counted from the first measured point, 15.6 ms before the first contact)."""
+    from stonejax.scenes import wall_bounce as wb
+
+    g = wb.fit_gondret(d_over_dx=4, E_values=(1e7, 2e7, 4e7), steps=6)
+    t1 = g["t"][0]
+    rel = [(b - t1) / (a - t1) - 1 for a, b in zip(g["contacts"][:3], g["contacts_fit"][:3])]
+    print(f"\nGondret St 152: h = {g['h']:.4f} +- {g['h_std']:.4f}, speed {g['velocity']:.4f} +- "
+          f"{g['velocity_std']:.4f} m/s, E = {g['E']:.3g} Pa; apex {g['apex_fit'] * 1e3:.3f} mm against "
+          f"{g['apex'] * 1e3:.3f} ({g['apex_fit'] / g['apex'] - 1:+.1%}); contacts "
+          f"{np.round(g['contacts_fit'][:3] * 1e3, 2)} ms against {np.round(g['contacts'][:3] * 1e3, 2)} "
+          f"({', '.join(f'{r:+.1%}' for r in rel)}); rms {g['rms'] * 1e3:.3f} mm")
+    assert len(g["contacts_fit"]) >= 3
+    assert abs(g["apex_fit"] / g["apex"] - 1) <= 0.10
+    assert max(abs(r) for r in rel) <= 0.05
+    assert 0.0 < g["h"] < 0.2 and np.isfinite(g["h_std"])

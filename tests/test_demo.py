@@ -1,11 +1,11 @@
-"""The default demo runs, matches Ghia's table and writes a valid PNG."""
+"""The cavity demo runs, matches Ghia's table and writes a valid PNG."""
 import zlib
 
 from stonejax.cli import main
 
 
 def test_demo_writes_png_and_is_accurate(tmp_path, capsys):
-    main(["demo", "--out", str(tmp_path), "--n", "32"])
+    main(["demo", "cavity", "--out", str(tmp_path), "--n", "32"])
     out = capsys.readouterr().out
     dev = float(out.split("max |u - Ghia| on the centrelines = ")[1].split()[0])
     assert dev < 0.03  # 32^2 at t = 12; 128^2 reaches 0.015 (tests/validation)

@@ -22,6 +22,7 @@ from __future__ import annotations
 import dataclasses
 import math
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 
@@ -102,6 +103,8 @@ def channel_reach(*, length: float = 2.0, width: float = 0.3, dx: float = 0.02, 
         if s not in lib:
             raise ValueError(f"channel_reach: shape {s!r}: must be one of {sorted(lib)}")
     clumps = pad_shapes([library(float(d))[s] for s, d in zip(shapes, diameters)], rho_s=rho_s)
+    clumps = jax.tree_util.tree_map(lambda a: a.astype(dtype) if jnp.issubdtype(a.dtype, jnp.floating) else a,
+                                    clumps)
     n = len(shapes)
     reach = np.max(np.linalg.norm(np.asarray(clumps.centres), axis=-1) + np.asarray(clumps.radii), axis=-1)
     ys = (np.arange(n) + 0.5) * W / n
@@ -111,7 +114,7 @@ def channel_reach(*, length: float = 2.0, width: float = 0.3, dx: float = 0.02, 
                          cell=1.01 * (max(2 * r_max, r_max + r_hi) + 0.1 * dx), skin=0.1 * dx, law=law,
                          max_neighbors=8 if n > 1 else 0, bed_neighbors=8, cell_capacity=8,
                          impact_speed=2 * u_mean)
-    table = neighbors.bed_table(dcfg.grid, bed.centres, bed.radii)
+    table = neighbors.bed_table(dcfg.grid, jnp.asarray(bed.centres, dtype), jnp.asarray(bed.radii, dtype))
     g = gravity_for_slope(slope)
     dp = dem.DEMParams(contact=ct.contact_params(E=E, h=h, mu=mu, dtype=dtype), clumps=clumps,
                        gravity=jnp.asarray(g, dtype), bed=table)

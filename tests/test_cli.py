@@ -1,0 +1,92 @@
+"""The command line: the one-stone demo's outputs (XDMF naming datasets that exist, the
+trajectory and its chart), bitwise restart of a channel run, and bad input refused in one
+line before anything is written."""
+import json
+import pathlib
+import xml.etree.ElementTree as ET
+
+import h5py
+import numpy as np
+import pytest
+
+from stonejax import cli
+
+SHORT = ["channel.length=1.0", "run.t_end=0.04"]       # 31 steps of the one-stone reach
+
+
+def _datasets_named_by(xdmf):
+    root = ET.parse(xdmf).getroot()
+    out = []
+    for item in root.iter("DataItem"):
+        if item.get("Format") == "HDF":
+            name, path = item.text.strip().split(":")
+            dims = tuple(int(d) for d in item.get("Dimensions").split())
+            out.append((xdmf.parent / name, path, dims))
+    return out
+
+
+def test_one_stone_demo_writes_outputs_that_parse(tmp_path):
+    out = tmp_path / "demo"
+    summary = cli.run_scene("one_stone", out, overrides=SHORT, float32=True, every=10, progress=False)
+    assert summary["errors"] == 0 and summary["steps"] == 31
+    named = _datasets_named_by(out / "fields.xdmf")
+    assert len({n for n, _, _ in named}) == 5            # steps 0, 10, 20, 30 and the last, 31
+    for name, path, dims in named:
+        with h5py.File(name, "r") as f:
+            assert f[path].shape == dims, (name, path)
+    rows = np.loadtxt(out / "trajectory.csv", delimiter=",", skiprows=2, ndmin=2)
+    assert rows.shape == (1 + 31 // 10 + 1, 9)            # the start, a record per 10 steps and the last
+    assert np.all(np.diff(rows[:, 0]) > 0) and rows[-1, 2] > rows[0, 2]    # carried downstream
+    (png,) = cli.plot_run(out)
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert json.loads((out / "run.json").read_text())["steps"] == 31
+
+
+def test_restart_reproduces_the_uninterrupted_channel_run_bitwise(tmp_path):
+    whole, part = tmp_path / "whole", tmp_path / "part"
+    cli.run_scene("one_stone", whole, overrides=SHORT, steps=20, every=10, float32=True, progress=False)
+    cli.run_scene("one_stone", part, overrides=SHORT, steps=10, every=10, float32=True, progress=False)
+    cli.run_scene("one_stone", part, overrides=SHORT, steps=20, every=10, float32=True, progress=False, restart=True)
+    with h5py.File(whole / "snap_00000020.h5", "r") as a, h5py.File(part / "snap_00000020.h5", "r") as b:
+        names = []
+        a["state"].visititems(lambda n, o: names.append(n) if isinstance(o, h5py.Dataset) else None)
+        assert len(names) > 10
+        for n in names:
+            assert np.array_equal(a["state"][n][()], b["state"][n][()], equal_nan=True), n
+    assert (whole / "trajectory.csv").read_text() == (part / "trajectory.csv").read_text()
+
+
+@pytest.mark.parametrize("args, needle", [
+    (["--set", "channel.foo=1"], "[channel] foo: unknown key"),
+    (["--set", "channel.dx=fine"], "[channel] dx = 'fine': must be a number"),
+    (["--set", "channel.discharge=-0.5"], "[channel] discharge = -0.5: must be > 0"),
+    (["--set", "channel.slope=1.5"], "[channel] slope = 1.5: must be in (0, 1]"),
+    (["--set", "stones.diameters=[0.06, 0.08]"], "[stones] diameters = [0.06, 0.08]: must have one entry per shape"),
+    (["--set", "nonsense"], "must be table.key=value"),
+])
+def test_bad_scene_input_is_one_line_and_writes_nothing(tmp_path, capsys, args, needle):
+    out = tmp_path / "out"
+    rc = cli.main(["run", "one_stone", "--out", str(out), *args])
+    err = capsys.readouterr().err
+    assert rc == 2
+    assert needle in err and err.count("\n") == 1 and "Traceback" not in err
+    assert not out.exists()
+
+
+def test_output_folder_that_is_a_file_is_refused(tmp_path, capsys):
+    f = tmp_path / "taken"
+    f.write_text("keep me")
+    assert cli.main(["run", "one_stone", "--out", str(f)]) == 2
+    assert "exists and is not a folder" in capsys.readouterr().err
+    assert f.read_text() == "keep me"
+
+
+def test_restart_from_another_scene_is_refused(tmp_path, capsys):
+    out = tmp_path / "run"
+    cli.run_scene("one_stone", out, overrides=SHORT, steps=10, every=10, float32=True, progress=False)
+    before = sorted(p.name for p in out.iterdir())
+    rc = cli.main(["run", "one_stone", "--out", str(out), "--float32", "--restart",
+                   *sum((["--set", s] for s in SHORT + ["stones.density=2000"]), [])])
+    err = capsys.readouterr().err
+    assert rc == 2 and "snapshot from another scene: [stones] density is 2650.0 there, 2000.0 here" in err
+    assert sorted(p.name for p in pathlib.Path(out).iterdir()) == before
