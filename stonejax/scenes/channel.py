@@ -63,14 +63,16 @@ def channel_reach(*, length: float = 2.0, width: float = 0.3, dx: float = 0.02, 
                   top_range: float = 0.02, air: float = 0.5, shapes=("compact",), diameters=(0.06,),
                   rho_s: float = 2650.0, release_x: float = 0.3, E: float = 5e7, h: float = 0.11,
                   mu: float = 0.5, law: str = "linear", subcells: int = 2, cfl: float = 0.3,
-                  velocity: float | None = None, seed: int = 0, dtype=None) -> Reach:
+                  velocity: float | None = None, force: str = "volume", seed: int = 0, dtype=None) -> Reach:
     """The periodic reach (module docstring): ``length`` x ``width`` [m] of bed, water to the
     Manning depth of ``discharge`` / ``channel_width`` over it, ``air`` x depth of air above.
     One stone per entry of ``shapes`` / ``diameters`` (library names, nominal diameters [m]),
     released at rest just above the bed at ``release_x`` [m], spread across the width. E, h
     and mu: the contact law ``law`` (the paper's linear spring-dashpot by default, its Table
     1 h = 0.11). ``velocity``: the speed [m/s] that sizes dt = cfl dx / velocity (default twice
-    the Manning mean velocity)."""
+    the Manning mean velocity). ``force``: the fluid force of ``coupling.Coupling``; the
+    volume integral (10)-(11) by default, since with the exchange force the stones hover over
+    the bed on an excess squeeze (README, the paper's channel)."""
     from .. import coupling
     from ..config import Config
     from ..params import gravity_for_slope, make_params
@@ -123,7 +125,7 @@ def channel_reach(*, length: float = 2.0, width: float = 0.3, dx: float = 0.02, 
     side = ("free_slip", "free_slip")
     cfg = Config(shape=(nx, ny, nz), boundaries=(("periodic", "periodic"), side, ("no_slip", "free_slip")),
                  free_surface=True, les=True, van_driest=True, stones=dcfg,
-                 coupling=coupling.Coupling(subcells=subcells, window=coupling.window_for(clumps, dx)))
+                 coupling=coupling.Coupling(subcells=subcells, window=coupling.window_for(clumps, dx), force=force))
     dt = cfl * dx / (velocity or 2.0 * u_mean)
     cfg = dataclasses.replace(cfg, stones=dataclasses.replace(cfg.stones, n_sub=dem.substeps_for(cfg.stones, dp, dt)))
     params = make_params(cfg, dx=dx, dt=dt, rho=1000.0, mu=1e-3, rho_g=1.2, mu_g=1.8e-5, rho_s=rho_s, gravity=g,
@@ -131,11 +133,13 @@ def channel_reach(*, length: float = 2.0, width: float = 0.3, dx: float = 0.02, 
     zc = (np.arange(nz) + 0.5) * dx
     surface = bed_base + depth
     f0 = np.broadcast_to(np.clip((surface - (zc - dx / 2)) / dx, 0.0, 1.0), cfg.shape)
-    # a 1/7-power profile of mean u_mean over the water, air at rest
+    # a 1/7-power profile over the water from the lowest bed top, zero in the bed's solid
+    # (x faces: the mean of the two cells' bed fraction) and in the air, scaled to carry q
     zeta = np.clip((zc - bed_base + top_range) / depth, 0.0, 1.0)
-    prof = np.where(zc < surface, u_mean * 8 / 7 * zeta ** (1 / 7), 0.0)
-    zf = zc  # u lives at x faces, at cell-centre heights
-    u0 = np.broadcast_to(np.interp(zf, zc, prof), (nx, ny, nz))
+    prof = np.where(zc < surface, zeta ** (1 / 7), 0.0)
+    a_bed = np.asarray(params.bed_fraction, float)
+    u0 = prof[None, None, :] * (1.0 - 0.5 * (a_bed + np.roll(a_bed, 1, axis=0)))
+    u0 = u0 * q / (np.sum(u0 * f0, axis=2).mean() * dx)
     rho_col = np.where(zc < surface, 1000.0, 1.2)
     p_col = np.cumsum((rho_col * -g[2] * dx)[::-1])[::-1] - 0.5 * rho_col * -g[2] * dx
     ds = dem.init_state(cfg.stones, dp, body)

@@ -1,0 +1,55 @@
+"""The channel reach and the statistics of stone motion: the Manning depth against its
+closed form, the scene's water and bed, saltation counting, lateral spread, the moving
+viewer, and bad input."""
+import math
+
+import numpy as np
+import pytest
+
+from stonejax import stats
+from stonejax.scenes.channel import channel_reach, manning_depth
+
+
+def test_manning_depth_against_the_wide_channel_closed_form():
+    q, slope, ks = 0.5, 0.05, 0.04
+    n = ks ** (1 / 6) / 21.1
+    assert math.isclose(manning_depth(q, slope, ks), (q * n / math.sqrt(slope)) ** 0.6, rel_tol=1e-9)
+    # a finite width has a smaller hydraulic radius: deeper for the same discharge
+    assert manning_depth(q, slope, ks, width=1.0) > manning_depth(q, slope, ks)
+    with pytest.raises(ValueError, match="q = -1"):
+        manning_depth(-1, slope, ks)
+
+
+def test_reach_carries_the_discharge_at_the_manning_depth():
+    r = channel_reach(length=0.4, width=0.2)
+    dx = float(r.params.dx)
+    f = np.asarray(r.state.f)
+    water = f.sum(axis=2).mean() * dx - r.bed_top          # the liquid column above the bed's base
+    assert abs(water - r.depth) <= 0.5 * dx
+    u = np.asarray(r.state.u[0])
+    q = (u * f).sum(axis=2).mean() * dx                    # x faces and cells coincide (periodic x)
+    assert abs(q / r.info["q"] - 1) < 1e-9                 # the start carries q exactly
+    assert np.all(u[np.asarray(r.params.bed_fraction) >= 1.0] == 0.0)    # at rest inside the bed
+    bed = np.asarray(r.params.bed_fraction)
+    assert bed[:, :, 0].mean() > 0.5 and bed[:, :, -1].max() == 0.0
+    with pytest.raises(ValueError, match="slope = 1.5"):
+        channel_reach(length=0.4, slope=1.5)
+    with pytest.raises(ValueError, match="discharge = -0.5"):
+        channel_reach(length=0.4, discharge=-0.5)
+
+
+def test_saltations_count_flights_that_end_on_the_bed():
+    c = np.array([0, 0, 1, 1, 0, 0, 0, 1, 0, 1, 1, 0, 0, 0, 1, 0, 0], bool)
+    # the fall from the release is not a saltation, a one-record flight is below min_flight,
+    # the flight still under way at the end does not count
+    assert stats.saltations(c).tolist() == [2]
+    assert stats.saltations(c, min_flight=1).tolist() == [3]
+    assert stats.saltations(np.stack([c, np.ones_like(c)], axis=1)).tolist() == [2, 0]
+
+
+def test_lateral_spread_and_the_moving_viewer():
+    t = np.linspace(0.0, 1.0, 11)
+    x = np.stack([2.0 * t, 0.1 + 0.01 * np.sin(7 * t), 0 * t], axis=-1)[:, None, :]
+    assert np.allclose(stats.lateral_spread(x), np.std(0.01 * np.sin(7 * t)))
+    rel = stats.relative_to_viewer(t, x, 2.0)
+    assert np.allclose(rel[..., 0], 0.0) and np.array_equal(rel[..., 1:], x[..., 1:])
