@@ -116,7 +116,7 @@ def wall_bounce(*, h: float = 0.5, E: float = 2e7, law: str = "hertz", velocity:
     cfg = Config(shape=(nw, nw, nh), boundaries=(wall, wall, wall), stones=dcfg,
                  coupling=coupling.Coupling(subcells=subcells, window=coupling.window_for(clumps, dx), force=force))
     dp = dem.DEMParams(contact=ct.contact_params(E=E, E_wall=E, h=h, mu=0.0, dtype=dtype),
-                       clumps=jax_cast(clumps, dtype), gravity=jnp.asarray([0.0, 0.0, -c["g"]], dtype))
+                       clumps=_cast(clumps, dtype), gravity=jnp.asarray([0.0, 0.0, -c["g"]], dtype))
     dt = cfl * dx / c["speed"]
     stiffest = dataclasses.replace(dp, contact=dataclasses.replace(dp.contact, E_wall=jnp.asarray(E_max or E, dtype)))
     cfg = dataclasses.replace(cfg, stones=dataclasses.replace(cfg.stones,
@@ -132,7 +132,7 @@ def wall_bounce(*, h: float = 0.5, E: float = 2e7, law: str = "hertz", velocity:
     return Bounce(step=make_step(cfg), state=state, params=params, dt=dt, config=cfg)
 
 
-def jax_cast(tree, dtype):
+def _cast(tree, dtype):
     import jax
     return jax.tree_util.tree_map(lambda a: a.astype(dtype) if jnp.issubdtype(a.dtype, jnp.floating) else a, tree)
 
@@ -141,8 +141,6 @@ def gap_model(bounce: Bounce, t_obs, t_end: float | None = None):
     """``model(values) -> gap (T,)`` [m]: the simulated gap at the observation times ``t_obs``
     (data clock) up to ``t_end``, for {"h", "E_wall", "velocity"} (any subset; the others stay
     at the scene's values). Differentiable in all three, forward or reverse."""
-    import jax
-
     from ..calibrate import trajectory_rollout, with_contact
 
     t_obs = np.asarray(t_obs, float)
@@ -168,7 +166,6 @@ def gap_model(bounce: Bounce, t_obs, t_end: float | None = None):
         z = (1.0 - w) * x[j, 0, 2] + w * x[j + 1, 0, 2]
         return z - radius
 
-    del jax
     return model
 
 
@@ -204,7 +201,7 @@ def fit_gondret(*, d_over_dx: float = 4.0, E_values=(1e7, 2e7, 4e7), h0: float =
     for E in E_values:
         b = wall_bounce(d_over_dx=d_over_dx, h=h0, E=E, **kw)
         model = gap_model(b, t)
-        r = cal.least_squares(lambda v, model=model: (model({**v, "E_wall": E}) - obs) / scale,
+        r = cal.least_squares(lambda v, model=model, E=E: (model({**v, "E_wall": E}) - obs) / scale,
                               {"h": h0, "velocity": v_meas}, transforms={"velocity": cal.Affine()}, steps=steps)
         profile.append({"E": E, "fit": r, "cost": float(r.cost[-1]), "model": model})
     best = min(profile, key=lambda p: p["cost"])
