@@ -33,6 +33,7 @@ from __future__ import annotations
 
 import csv
 import dataclasses
+import functools
 import math
 import pathlib
 
@@ -407,7 +408,7 @@ class LeastSquaresResult(eqx.Module):
 
 
 def least_squares(residuals, init: dict, *, transforms=None, steps: int = 20, damping: float = 1e-2,
-                  tol: float = 1e-6) -> LeastSquaresResult:
+                  tol: float = 1e-6, args=()) -> LeastSquaresResult:
     """Levenberg-Marquardt fit of the parameters named in ``init`` minimising
     1/2 |residuals(values)|^2, ``residuals`` a JAX function of {name: value} returning (N,).
 
@@ -420,7 +421,9 @@ def least_squares(residuals, init: dict, *, transforms=None, steps: int = 20, da
     errors are those of the linearised model (delta method): s^2 (J^T J)^-1 with
     s^2 = |r|^2 / (N - P), mapped through the transforms' slopes; they mean something when
     the residuals are independent and of equal spread, which a digitised curve only roughly is.
-    Stops when the relative drop of the cost is below ``tol`` or after ``steps`` iterations."""
+    Stops when the relative drop of the cost is below ``tol`` or after ``steps`` iterations.
+    ``args``: arrays passed on as ``residuals(values, *args)``, traced, so that calls with new
+    values of them (a growing horizon's weights, new observations) reuse the compiled programs."""
     if not init:
         raise ValueError("init: name at least one parameter to fit")
     if not (isinstance(steps, int) and steps >= 1):
@@ -431,8 +434,9 @@ def least_squares(residuals, init: dict, *, transforms=None, steps: int = 20, da
             raise ValueError(f"init[{name!r}]: no transform for this parameter; give one in transforms=")
     names = sorted(init)
     fwd = lambda th: {k: transforms[k].forward(th[i]) for i, k in enumerate(names)}
-    res = jax.jit(lambda th: residuals(fwd(th)))
-    jac = jax.jit(jax.jacfwd(lambda th: residuals(fwd(th))))
+    res_j, jac_j = _compiled(residuals, tuple(names), tuple(transforms[k] for k in names))
+    res = lambda th: res_j(th, *args)
+    jac = lambda th: jac_j(th, *args)
     theta = jnp.asarray([transforms[k].inverse(init[k]) for k in names], jnp.result_type(float))
     r = np.asarray(res(theta))
     if not np.all(np.isfinite(r)):
@@ -443,7 +447,7 @@ def least_squares(residuals, init: dict, *, transforms=None, steps: int = 20, da
     for it in range(1, steps + 1):
         A, g = J.T @ J, J.T @ r
         while True:
-            delta = np.linalg.solve(A + lam * np.diag(np.diag(A) + 1e-12 * np.trace(A)), -g)
+            delta = np.linalg.lstsq(A + lam * np.diag(np.diag(A) + 1e-12 * np.trace(A)), -g, rcond=None)[0]
             trial = theta + jnp.asarray(delta, theta.dtype)
             r_new = np.asarray(res(trial))
             c_new = 0.5 * float(r_new @ r_new) if np.all(np.isfinite(r_new)) else np.inf
@@ -470,6 +474,15 @@ def least_squares(residuals, init: dict, *, transforms=None, steps: int = 20, da
     values = {k: float(v) for k, v in fwd(theta).items()}
     return LeastSquaresResult(values=values, std={k: float(abs(slope[i]) * std_theta[i]) for i, k in enumerate(names)},
                               correlation=corr, cost=np.asarray(cost), residuals=r, jacobian=J, iterations=it)
+
+
+@functools.lru_cache(maxsize=8)
+def _compiled(residuals, names, transforms):
+    """jit(residuals) and jit(jacfwd(residuals)) in theta, for the last few functions and
+    transforms (a second fit of the same residuals compiles nothing)."""
+    fwd = lambda th: {k: tr.forward(th[i]) for i, (k, tr) in enumerate(zip(names, transforms))}
+    f = lambda th, *a: residuals(fwd(th), *a)
+    return jax.jit(f), jax.jit(jax.jacfwd(f))
 
 
 class Affine(eqx.Module):
@@ -502,3 +515,38 @@ class LogBounded(eqx.Module):
             raise ValueError(f"LogBounded: value {x!r} must be in ({self.lo}, {self.hi})")
         u = (math.log(x) - math.log(self.lo)) / (math.log(self.hi) - math.log(self.lo))
         return math.log(u / (1.0 - u))
+
+
+def trajectory_residuals(rollout, state, params, obs: Observations, scale: float = 1.0):
+    """``r(values, weights) -> (3 T,)``: (x_sim(t) - x_obs) / scale per observation and axis,
+    each observation's three entries times its weight (T,), for ``least_squares``."""
+    t_obs, stone, x_obs = jnp.asarray(obs.t), jnp.asarray(obs.stone), jnp.asarray(obs.x)
+
+    def residuals(values, weights):
+        t, x, _ = rollout(state, with_contact(params, values))
+        return (weights[:, None] * (interpolate(t, x, t_obs, stone) - x_obs) / scale).ravel()
+
+    return residuals
+
+
+def fit_growing_horizon(rollout, state, params, obs: Observations, init: dict, *, horizons=(0.5, 0.75, 1.0),
+                        scale: float = 1.0, steps: int = 30, transforms=None):
+    """Levenberg-Marquardt (``least_squares``) on the observations up to a growing fraction of
+    the observed time span, each stage starting from the last one's values: the first stage
+    sees the first impacts only, where the trajectory depends smoothly on h and E, and brings
+    the parameters close enough that the later impacts, whose positions depend on the
+    parameters ever more sharply, do not lead the fit into a local minimum. One compiled
+    residual and Jacobian serve every stage (the horizon enters as weights). Returns the last
+    stage's ``LeastSquaresResult`` and the values after each stage."""
+    if not (horizons and all(0 < f <= 1 for f in horizons)):
+        raise ValueError(f"horizons = {horizons!r}: fractions in (0, 1] of the observed time span")
+    residuals = trajectory_residuals(rollout, state, params, obs, scale)
+    t = np.asarray(obs.t, float)
+    t0, span = t.min(), np.ptp(t)
+    values, path = dict(init), []
+    for f in horizons:
+        w = jnp.asarray(t <= t0 + f * span + 1e-12 * span, jnp.result_type(float))
+        r = least_squares(residuals, values, steps=steps, transforms=transforms, args=(w,))
+        values = r.values
+        path.append(dict(values))
+    return r, path

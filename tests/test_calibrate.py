@@ -291,3 +291,23 @@ def test_gondret_bounce_fit_reproduces_apex_and_contact_times():
     assert abs(g["apex_fit"] / g["apex"] - 1) <= 0.10
     assert max(abs(r) for r in rel) <= 0.05
     assert 0.0 < g["h"] < 0.2 and np.isfinite(g["h_std"])
+
+
+@pytest.mark.parametrize("seed", [0, 2, 3])
+def test_growing_horizon_fit_recovers_h_and_E_for_any_noise_draw(seed):
+    """The dry twin from the same start with three other noise draws, where plain Adam can end in
+    a local minimum: Levenberg-Marquardt over a horizon grown from half the record to all of it
+    finds h within 2 % and E within 10 % each time (measured within 0.2 % and 1 %), with the
+    residual at the noise level."""
+    b = bouncing_stone("compact", h=0.2, E=1e7)
+    n, every = 150, max(1, round(1e-3 / b.dt))
+    roll = cal.trajectory_rollout(b.step, n, every, checkpoint=None)
+    t, x, _ = jax.jit(roll)(b.state, b.params)
+    rng = np.random.default_rng(seed)
+    obs = cal.Observations(t=np.asarray(t[1:]), stone=np.zeros(n),
+                           x=np.asarray(x[1:, 0]) + 1e-5 * rng.standard_normal((n, 3)))
+    r, path = cal.fit_growing_horizon(roll, b.state, b.params, obs, {"h": 0.4, "E": 2e6}, scale=1e-5)
+    assert len(path) == 3
+    assert r.values["h"] == pytest.approx(0.2, rel=0.02)
+    assert r.values["E"] == pytest.approx(1e7, rel=0.10)
+    assert r.cost[-1] < 1.5 * (0.5 * 3 * n)           # half the sum of squares of unit noise: 3n / 2
