@@ -30,9 +30,10 @@ def schiller_naumann_velocity(re: float, diameter: float, ratio: float, g: float
 
 
 def settling_scene(re, *, d_over_dx=8.0, width=6.0, height=12.0, subcells=2, ratio=2.0, diameter=0.04,
-                   rho=1000.0, dtype=None):
+                   rho=1000.0, force="exchange", dtype=None):
     """(config, params, state, info) of a sphere at rest near the top of a closed box
-    ``width`` x ``width`` x ``height`` diameters; ``info`` holds U_SN, nu and dt."""
+    ``width`` x ``width`` x ``height`` diameters; ``info`` holds U_SN, nu and dt. ``force``:
+    the fluid force of ``coupling.Coupling``."""
     from .. import coupling
     from ..config import Config
     from ..params import make_params
@@ -59,7 +60,7 @@ def settling_scene(re, *, d_over_dx=8.0, width=6.0, height=12.0, subcells=2, rat
                          skin=0.1 * dx, max_neighbors=0)
     wall = ("no_slip", "no_slip")
     cfg = Config(shape=(nw, nw, nh), boundaries=(wall, wall, wall), stones=dcfg,
-                 coupling=coupling.Coupling(subcells=subcells, window=coupling.window_for(clumps, dx)))
+                 coupling=coupling.Coupling(subcells=subcells, window=coupling.window_for(clumps, dx), force=force))
     dp = dem.DEMParams(contact=ct.contact_params(dtype=dtype), clumps=clumps,
                        gravity=jnp.asarray([0.0, 0.0, -9.81], dtype))
     params = make_params(cfg, dx=dx, dt=dt, rho=rho, mu=rho * nu, rho_s=rho * ratio, stones=dp, dtype=dtype)
