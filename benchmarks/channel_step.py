@@ -1,0 +1,78 @@
+"""Throughput of the coupled channel step: the one-stone reach of the paper's channel
+(``stonejax.scenes.channel``: rough bed, VOF free surface, Smagorinsky LES, one stone with
+DEM substeps and the volume fluid force) at one or more cell sizes.
+
+Measures, per cell size, the compile time (first call of a jitted scan of ``--steps`` steps,
+compilation included) apart from the run time (second call, timed with
+``block_until_ready``), the time per step and the throughput in Mcell-steps/s, for the
+coupled step and for the same step with the stone held (no DEM substeps: the fluid's share).
+No peer runs this scene: jax-cfd has no
+free surface or stones, LIGGGHTS no fluid (``fluid_step.py`` and ``dem_throughput.py`` time
+the two halves against them).
+
+Run:  python benchmarks/channel_step.py [--dx 0.02] [--length 2.0] [--steps 50] [--float64]
+
+Prints one JSON line per measurement and, last, one JSON object with the device and all
+results.
+"""
+import argparse
+import dataclasses
+import json
+import os
+import sys
+import time
+
+sys.path.insert(0, os.path.dirname(__file__))
+
+import jax  # noqa: E402
+import jax.numpy as jnp  # noqa: E402
+from _common import device  # noqa: E402
+
+
+def _time(step, state, params, steps):
+    run = jax.jit(lambda s: jax.lax.scan(lambda c, _: (step(c, params), None), s, None, length=steps)[0])
+    t0 = time.perf_counter()
+    out = run(state)
+    jax.block_until_ready(out)
+    first = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    out = run(out)
+    jax.block_until_ready(out)
+    wall = time.perf_counter() - t0
+    return first - wall, wall, out
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--dx", default="0.02", help="cell sizes [m], comma-separated")
+    ap.add_argument("--length", type=float, default=2.0, help="reach length [m]")
+    ap.add_argument("--width", type=float, default=0.3, help="reach width [m]")
+    ap.add_argument("--steps", type=int, default=50)
+    ap.add_argument("--float64", action="store_true")
+    args = ap.parse_args()
+    if args.float64:
+        jax.config.update("jax_enable_x64", True)
+    from stonejax.scenes.channel import channel_reach
+    from stonejax.step import make_step
+
+    dtype = jnp.float64 if args.float64 else jnp.float32
+    rows = []
+    for dx in (float(v) for v in args.dx.split(",")):
+        r = channel_reach(length=args.length, width=args.width, dx=dx, dtype=dtype)
+        cells = int(jnp.prod(jnp.asarray(r.config.shape)))
+        variants = {"coupled": r.config,
+                    "stone_held": dataclasses.replace(r.config, move_stones=False)}
+        for name, cfg in variants.items():
+            compile_s, wall, out = _time(make_step(cfg), r.state, r.params, args.steps)
+            row = {"case": name, "dx": dx, "cells": list(r.config.shape), "n_sub": r.config.stones.n_sub,
+                   "dtype": str(jnp.dtype(dtype)), "steps": args.steps, "compile_s": round(compile_s, 2),
+                   "run_s": round(wall, 3), "ms_per_step": round(1e3 * wall / args.steps, 2),
+                   "mcell_steps_per_s": round(cells * args.steps / wall / 1e6, 3),
+                   "errors": int(out.errors)}
+            rows.append(row)
+            print(json.dumps(row), flush=True)
+    print(json.dumps({"benchmark": "channel_step", "device": device(), "results": rows}))
+
+
+if __name__ == "__main__":
+    main()
