@@ -12,7 +12,7 @@ nbclient = pytest.importorskip("nbclient", reason="nbclient is not installed (pi
 NOTEBOOKS = pathlib.Path(__file__).resolve().parents[1] / "notebooks"
 
 
-@pytest.mark.parametrize("name", ["calibrate_dem", "shape_sweep", "stone_shapes"])
+@pytest.mark.parametrize("name", ["calibrate_dem", "paper_figures", "shape_sweep", "stone_shapes"])
 def test_notebook_runs(name, tmp_path, monkeypatch):
     src = NOTEBOOKS / f"{name}.ipynb"
     shutil.copy(src, tmp_path / src.name)
