@@ -422,8 +422,8 @@ class Clump(eqx.Module):
         if c.shape[-1:] != (3,) or c.shape[:-1] != r.shape or m.shape != r.shape:
             raise ValueError(f"Clump: centres {c.shape}, radii {r.shape}, mask {m.shape}: must be "
                              f"(..., S, 3), (..., S), (..., S)")
-        if not np.all(m.any(-1)):
-            raise ValueError("Clump.mask: a stone has no sphere (an empty shape)")
+        # a stone with every sphere masked out is out of play (not yet fed, or retired:
+        # ``stones.feed``); its mass and inertia stay those of its shape
         if not np.all(np.where(m, r > 0, True)):
             raise ValueError(f"Clump.radii = {r[m].min()!r} (smallest): must be > 0 for every masked sphere")
         for name in ("mass", "volume", "inertia"):

@@ -1,0 +1,202 @@
+"""Feeding stones at the upstream section at a mass rate, and retiring them at the outlet.
+
+The paper feeds 360 kg of stones in 4 s from a grain-size distribution of four shapes. Here
+the stones live in fixed-capacity arrays (one compiled program for the whole run): a stone
+not yet fed, or retired, has every sphere masked out (``Clump.mask`` in the parameters, an
+array, so switching it never recompiles), which makes it invisible to the contacts (12)-(15)
+and to the water (its solid fraction is zero, hence so is its fluid force (10)-(11)). Between
+chunks of steps the host
+
+- feeds each stone whose time has come (the cumulative mass over the rate), placing it at its
+  drawn insertion pose, provided none of its spheres touches an active stone, the bed or a
+  wall there; an occupied site is redrawn in the insertion region a few times, and if none
+  is free the stone waits for the next chunk (``Feed.delayed`` counts the waits);
+- retires each active stone whose centre has passed the outlet, recording when.
+
+Pieces: ``stones_from_distribution`` (diameters and shapes drawn from a grain-size table of
+equal-volume diameter and mass fraction, to a total mass, with a seed), ``feed_schedule``
+(insertion times and poses in a region), and ``Feed.apply`` (the host update).
+"""
+from __future__ import annotations
+
+import dataclasses
+
+import jax.numpy as jnp
+import numpy as np
+
+from .shapes import library, pad_shapes
+
+
+def stones_from_distribution(table, total_mass: float, *, shapes=("compact",), rho_s: float = 2650.0,
+                             capacity: int | None = None, seed: int = 0):
+    """(diameters (B,), shape names (B,)) of stones whose masses add up to ``total_mass`` [kg]
+    within one stone: ``table`` rows (diameter [m], mass fraction) of size classes, the
+    fractions summing to 1; each class gets the whole stones of its diameter nearest its share
+    of the mass; shapes cycle through ``shapes`` in a seeded random order. ``capacity``: the
+    most stones the run holds; a distribution that needs more is refused."""
+    table = np.asarray(table, float)
+    if table.ndim != 2 or table.shape[1] != 2 or table.shape[0] < 1:
+        raise ValueError(f"grain-size table: must be rows of (diameter [m], mass fraction); got shape {table.shape}")
+    d, frac = table[:, 0], table[:, 1]
+    if not np.all(np.isfinite(table)) or np.any(d <= 0) or np.any(frac < 0):
+        raise ValueError(f"grain-size table: diameters must be > 0 and fractions >= 0; got {table.tolist()}")
+    if abs(frac.sum() - 1.0) > 1e-6:
+        raise ValueError(f"grain-size table: mass fractions sum to {frac.sum():.6g}; they must sum to 1")
+    if not total_mass > 0:
+        raise ValueError(f"total_mass = {total_mass!r}: must be > 0 [kg]")
+    unknown = [s for s in shapes if s not in library(1.0)]
+    if unknown or not shapes:
+        raise ValueError(f"shapes {list(shapes)}: must be library shapes, one of {sorted(library(1.0))}")
+    mass = rho_s * np.pi / 6 * d ** 3
+    counts = np.rint(frac * total_mass / mass).astype(int)
+    # the rounding of each class can leave the total off by more than a stone: mend it with
+    # the smallest class
+    small = int(np.argmin(d))
+    counts[small] = max(0, counts[small] + int(np.rint((total_mass - counts @ mass) / mass[small])))
+    n = int(counts.sum())
+    if capacity is not None and n > capacity:
+        raise ValueError(f"the grain-size distribution needs {n} stones for {total_mass:g} kg; the run holds "
+                         f"capacity = {capacity}: raise the capacity or coarsen the distribution")
+    rng = np.random.default_rng(seed)
+    diam = rng.permutation(np.repeat(d, counts))
+    names = np.asarray([shapes[k % len(shapes)] for k in rng.permutation(n)])
+    return diam, names
+
+
+@dataclasses.dataclass
+class Feed:
+    """The insertion schedule and the host's record of it.
+
+    times (B,) [s]; x (B, 3), v (B, 3), q (B, 4): insertion poses; masks (B, S): each stone's
+    own sphere mask; outlet_x [m] or None; fed_at, retired_at (B,) [s] (nan while not yet);
+    delayed: insertions put off because the site was occupied; region ((x0, x1), (y0, y1),
+    (z0, z1)) [m]: where an occupied site is redrawn, up to ``attempts`` times a call."""
+
+    times: np.ndarray
+    x: np.ndarray
+    v: np.ndarray
+    q: np.ndarray
+    masks: np.ndarray
+    outlet_x: float | None = None
+    fed_at: np.ndarray | None = None
+    retired_at: np.ndarray | None = None
+    delayed: int = 0
+    region: np.ndarray | None = None
+    attempts: int = 10
+    seed: int = 0
+
+    def __post_init__(self):
+        self._rng = np.random.default_rng(self.seed + 1)
+        n = self.times.shape[0]
+        self.fed_at = np.full(n, np.nan) if self.fed_at is None else self.fed_at
+        self.retired_at = np.full(n, np.nan) if self.retired_at is None else self.retired_at
+
+    def hidden(self, clumps):
+        """``clumps`` with every stone masked out (the start of a fed run)."""
+        return dataclasses.replace(clumps, mask=jnp.zeros_like(clumps.mask))
+
+    def fed_mass(self, clumps) -> float:
+        """Mass [kg] of the stones fed so far."""
+        return float(np.sum(np.asarray(clumps.mass)[~np.isnan(self.fed_at)]))
+
+    def apply(self, config, params, state, t: float):
+        """(params, state) with the stones due by ``t`` fed where their site is free and those
+        past the outlet retired (host; ``params``/``state`` a ``DEMParams``/``DEMState``).
+        The DEM substeps must be chosen with every stone's mask on (``dem.substeps_for`` of
+        the unmasked clumps): masked stones do not count in the critical step."""
+        c = params.clumps
+        mask = np.array(c.mask)
+        body = state.body
+        x, v, q, w = (np.array(a) for a in (body.x, body.v, body.q, body.omega))
+        changed = False
+        if self.outlet_x is not None:
+            out = (~np.isnan(self.fed_at)) & np.isnan(self.retired_at) & (x[:, 0] > self.outlet_x)
+            if out.any():
+                mask[out] = False
+                self.retired_at[out] = t
+                changed = True
+        due = np.nonzero(np.isnan(self.fed_at) & (self.times <= t))[0]
+        for k in due:
+            free = self._site_free(config, params, mask, x, q, k)
+            for _ in range(self.attempts if self.region is not None else 0):
+                if free:
+                    break
+                lo, hi = self.region[:, 0], self.region[:, 1]          # another site of the region
+                self.x[k] = lo + self._rng.random(3) * (hi - lo)
+                free = self._site_free(config, params, mask, x, q, k)
+            if not free:
+                self.delayed += 1
+                continue
+            mask[k] = self.masks[k]
+            x[k], v[k], q[k], w[k] = self.x[k], self.v[k], self.q[k], 0.0
+            self.fed_at[k] = t
+            changed = True
+        # stones not in play wait, at rest, at their insertion pose (invisible there)
+        idle = np.isnan(self.fed_at) | ~np.isnan(self.retired_at)
+        changed = changed or bool(np.any(idle & np.any(x != self.x, axis=1)))
+        if not changed:
+            return params, state
+        x[idle], v[idle], q[idle], w[idle] = self.x[idle], 0.0, self.q[idle], 0.0
+        dtype = body.x.dtype
+        body = dataclasses.replace(body, x=jnp.asarray(x, dtype), v=jnp.asarray(v, dtype), q=jnp.asarray(q, dtype),
+                                   omega=jnp.asarray(w, dtype))
+        # the lists were built without the new stones: force a rebuild at the next substep
+        nbr = dataclasses.replace(state.nbr, x_build=jnp.full_like(state.nbr.x_build, jnp.inf))
+        params = dataclasses.replace(params, clumps=dataclasses.replace(c, mask=jnp.asarray(mask)))
+        return params, dataclasses.replace(state, body=body, nbr=nbr)
+
+    def _site_free(self, config, params, mask, x, q, k) -> bool:
+        from .rigid import quat_rotate
+        c = params.clumps
+        centres, radii = np.asarray(c.centres), np.asarray(c.radii)
+        rot = lambda qs, cs: np.asarray(quat_rotate(jnp.asarray(np.broadcast_to(qs, cs.shape[:-1] + (4,))),
+                                                   jnp.asarray(cs)))
+        mine = rot(self.q[k], centres[k]) + self.x[k]
+        mine, rk = mine[self.masks[k]], radii[k][self.masks[k]]
+        others = rot(q[:, None], centres) + x[:, None]
+        sel = mask.copy()
+        sel[k] = False
+        if sel.any():
+            d = np.linalg.norm(mine[:, None] - others[sel][None], axis=-1)
+            if np.any(d < rk[:, None] + radii[sel][None] + config.skin):
+                return False
+        if params.bed is not None:
+            bc, br = np.asarray(params.bed.centres), np.asarray(params.bed.radii)
+            d = np.linalg.norm(mine[:, None] - bc[None], axis=-1)
+            if np.any(d < rk[:, None] + br[None]):
+                return False
+        for wall in config.walls:
+            if np.any(mine @ np.asarray(wall.normal) - wall.offset < rk):
+                return False
+        return True
+
+
+def feed_schedule(diameters, names, *, rate: float, region, velocity=(0.0, 0.0, 0.0), t0: float = 0.0,
+                  outlet_x: float | None = None, rho_s: float = 2650.0, seed: int = 0, capacity: int | None = None):
+    """(clumps, Feed): the stones of ``diameters`` / ``names`` padded to one sphere capacity,
+    fed at ``rate`` [kg/s] from ``t0`` [s] (stone k when the mass before it has been fed), each
+    at a random point of ``region`` ((x0, x1), (y0, y1), (z0, z1)) [m] with a random
+    orientation and ``velocity`` [m/s]; retired past ``outlet_x`` [m] (None: never)."""
+    if not rate > 0:
+        raise ValueError(f"rate = {rate!r}: must be > 0 [kg/s]")
+    region = np.asarray(region, float)
+    if region.shape != (3, 2) or np.any(region[:, 1] < region[:, 0]):
+        raise ValueError(f"region = {region.tolist()}: must be ((x0, x1), (y0, y1), (z0, z1)) with lo <= hi")
+    lib_cache = {}
+    shapes = []
+    for d, s in zip(diameters, names):
+        key = float(d)
+        if key not in lib_cache:
+            lib_cache[key] = library(key)
+        shapes.append(lib_cache[key][str(s)])
+    clumps = pad_shapes(shapes, capacity, rho_s=rho_s)
+    mass = np.asarray(clumps.mass, float)
+    times = t0 + (np.cumsum(mass) - mass) / rate
+    rng = np.random.default_rng(seed)
+    n = len(shapes)
+    x = region[:, 0] + rng.random((n, 3)) * (region[:, 1] - region[:, 0])
+    q = rng.standard_normal((n, 4))
+    q /= np.linalg.norm(q, axis=1, keepdims=True)
+    v = np.broadcast_to(np.asarray(velocity, float), (n, 3)).copy()
+    return clumps, Feed(times=times, x=x, v=v, q=q, masks=np.asarray(clumps.mask), outlet_x=outlet_x,
+                        region=region, seed=seed)

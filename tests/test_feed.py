@@ -1,0 +1,83 @@
+"""Feeding stones at a mass rate from a grain-size table, never overlapping anything at
+insertion, and retiring them at the outlet; masked stones are invisible to contacts and water."""
+import dataclasses
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from stonejax.stones import contact as ct
+from stonejax.stones import dem, rigid
+from stonejax.stones.feed import feed_schedule, stones_from_distribution
+
+TABLE = [(0.03, 0.5), (0.05, 0.5)]
+
+
+def _overlaps(params, state, active, new):
+    """Largest overlap [m] of a sphere of a ``new`` stone with a sphere of another active
+    stone or with a wall (the config's walls: floor, sides, upstream end)."""
+    c = params.clumps
+    x = np.asarray(dem.sphere_positions(state.body, c.centres))
+    r = np.asarray(c.radii)
+    m = np.asarray(c.mask) & active[:, None]
+    pts, rad, who = x[m], r[m], np.nonzero(m)[0]
+    mine = new[who]
+    d = np.linalg.norm(pts[mine][:, None] - pts[None], axis=-1)
+    ov = rad[mine][:, None] + rad[None] - d
+    ov[who[mine][:, None] == who[None]] = -np.inf
+    walls = np.array([pts[mine, 2], pts[mine, 1], 0.3 - pts[mine, 1], pts[mine, 0]]) - rad[mine]
+    return max(float(ov.max()), float(-walls.min()))
+
+
+def test_distribution_mass_within_one_stone_and_bad_tables():
+    d, names = stones_from_distribution(TABLE, 20.0, shapes=("compact", "sphere"), seed=1)
+    mass = 2650 * np.pi / 6 * d ** 3
+    assert abs(mass.sum() - 20.0) <= mass.max()
+    assert set(names) == {"compact", "sphere"}
+    for dk in (0.03, 0.05):                   # each class its share, within the largest stone's mass
+        assert abs(mass[d == dk].sum() - 10.0) <= mass.max()
+    with pytest.raises(ValueError, match="sum to 0.9"):
+        stones_from_distribution([(0.03, 0.4), (0.05, 0.5)], 20.0)
+    with pytest.raises(ValueError, match="capacity = 10"):
+        stones_from_distribution(TABLE, 20.0, capacity=10)
+    with pytest.raises(ValueError, match="diameters must be > 0"):
+        stones_from_distribution([(-0.03, 1.0)], 20.0)
+
+
+def test_fed_mass_follows_the_rate_without_overlaps_and_stones_retire_at_the_outlet():
+    d, names = stones_from_distribution(TABLE, 2.0, shapes=("compact", "sphere"), seed=0)
+    clumps, feed = feed_schedule(d, names, rate=10.0, region=((0.04, 0.2), (0.04, 0.26), (0.22, 0.34)),
+                                 velocity=(1.5, 0.0, 0.0), outlet_x=0.3, seed=0)
+    n = len(d)
+    r_max = float(np.max(np.asarray(clumps.radii)))
+    cfg = dem.DEMConfig(n_stones=n, capacity=clumps.capacity, lo=(0.0, 0.0, 0.0), hi=(0.6, 0.3, 0.4),
+                        cell=2.2 * r_max, skin=0.002, max_neighbors=32, cell_capacity=48,
+                        walls=tuple(dem.Wall(nrm, off) for nrm, off in (((0, 0, 1), 0.0), ((0, 1, 0), 0.0),
+                                                                      ((0, -1, 0), -0.3), ((1, 0, 0), 0.0))))
+    p_full = dem.DEMParams(contact=ct.contact_params(E=1e6, h=0.3, mu=0.3), clumps=clumps,
+                           gravity=jnp.asarray([0.0, 0.0, -9.81]))
+    dt = 0.1 * float(dem.critical_time_step(cfg, p_full))          # one substep: DEMConfig.dt_fraction
+    cfg = dataclasses.replace(cfg, n_sub=50)
+    params = dataclasses.replace(p_full, clumps=feed.hidden(clumps))
+    state = dem.init_state(cfg, params, rigid.init_body(feed.x, q=feed.q))
+    advance = jax.jit(lambda s, p: dem.make_dem_step(cfg)(s, p, 50 * dt))     # 50 substeps of dt
+    t, active = 0.0, np.zeros(n, bool)
+    masses = np.asarray(clumps.mass)
+    while t < 0.35:
+        before = ~np.isnan(feed.fed_at)
+        params, state = feed.apply(cfg, params, state, t)
+        new = ~np.isnan(feed.fed_at) & ~before
+        active = ~np.isnan(feed.fed_at) & np.isnan(feed.retired_at)
+        if new.any():
+            assert _overlaps(params, state, active, new) <= 0.0, "a stone was fed onto another"
+        # the fed mass never runs ahead of the rate, and lags it by at most the stones kept waiting
+        assert feed.fed_mass(clumps) <= 10.0 * t + masses.max() + 1e-12
+        state = advance(state, params)
+        t += 50 * dt
+    assert int(state.errors) == 0
+    assert feed.fed_mass(clumps) == pytest.approx(2.0, abs=masses.max())
+    assert np.isnan(feed.fed_at).sum() == 0                       # every stone went in
+    assert (~np.isnan(feed.retired_at)).sum() >= 1                # and some have left
+    gone = ~np.isnan(feed.retired_at)
+    assert not np.asarray(params.clumps.mask)[gone].any()        # retired: masked out
