@@ -326,6 +326,19 @@ def with_contact(params, values: dict):
     return dataclasses.replace(params, stones=dem) if coupled else dem
 
 
+def _fit_setup(init, steps, transforms, what):
+    """Checked (transforms, sorted names) of a fit of the parameters in ``init``."""
+    if not init:
+        raise ValueError(f"init: name at least one {what}")
+    if not (isinstance(steps, int) and steps >= 1):
+        raise ValueError(f"steps = {steps!r}: must be an integer >= 1")
+    transforms = {**TRANSFORMS, **(transforms or {})}
+    for name in init:
+        if name not in transforms:
+            raise ValueError(f"init[{name!r}]: no transform for this parameter; give one in transforms=")
+    return transforms, sorted(init)
+
+
 class CalibrationResult(eqx.Module):
     """Fitted values, the loss history (steps,) and the parameter history {name: (steps,)},
     each entry the value at which that step's loss was evaluated."""
@@ -342,18 +355,11 @@ def calibrate(rollout, state, params, obs: Observations, init: dict, *, steps: i
 
     The optimiser (default ``optax.adam(0.05)``) works on theta = transform^-1(value)
     (``TRANSFORMS``: log E, logit h, ...); its step is one compiled program."""
-    if not init:
-        raise ValueError("init: name at least one contact parameter to fit (h, E, mu, e_n, ...)")
-    if not (isinstance(steps, int) and steps >= 1):
-        raise ValueError(f"steps = {steps!r}: must be an integer >= 1")
-    transforms = {**TRANSFORMS, **(transforms or {})}
+    transforms, names = _fit_setup(init, steps, transforms, "contact parameter to fit (h, E, mu, e_n, ...)")
     for name in init:
-        if name not in transforms:
-            raise ValueError(f"init[{name!r}]: no transform for this parameter; give one in transforms=")
         if name not in {f.name for f in dataclasses.fields(params.stones.contact if hasattr(params, "dx")
                                                           else params.contact)}:
             raise ValueError(f"init[{name!r}]: not a field of ContactParams")
-    names = sorted(init)
     theta = {k: jnp.asarray(transforms[k].inverse(init[k]), jnp.result_type(float)) for k in names}
     optimizer = optimizer or optax.adam(0.05)
     opt_state = optimizer.init(theta)
@@ -424,15 +430,7 @@ def least_squares(residuals, init: dict, *, transforms=None, steps: int = 20, da
     Stops when the relative drop of the cost is below ``tol`` or after ``steps`` iterations.
     ``args``: arrays passed on as ``residuals(values, *args)``, traced, so that calls with new
     values of them (a growing horizon's weights, new observations) reuse the compiled programs."""
-    if not init:
-        raise ValueError("init: name at least one parameter to fit")
-    if not (isinstance(steps, int) and steps >= 1):
-        raise ValueError(f"steps = {steps!r}: must be an integer >= 1")
-    transforms = {**TRANSFORMS, **(transforms or {})}
-    for name in init:
-        if name not in transforms:
-            raise ValueError(f"init[{name!r}]: no transform for this parameter; give one in transforms=")
-    names = sorted(init)
+    transforms, names = _fit_setup(init, steps, transforms, "parameter to fit")
     fwd = lambda th: {k: transforms[k].forward(th[i]) for i, k in enumerate(names)}
     res_j, jac_j = _compiled(residuals, tuple(names), tuple(transforms[k] for k in names))
     res = lambda th: res_j(th, *args)

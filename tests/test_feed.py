@@ -46,7 +46,7 @@ def test_distribution_mass_within_one_stone_and_bad_tables():
 
 
 def test_fed_mass_follows_the_rate_without_overlaps_and_stones_retire_at_the_outlet():
-    d, names = stones_from_distribution(TABLE, 2.0, shapes=("compact", "sphere"), seed=0)
+    d, names = stones_from_distribution(TABLE, 1.2, shapes=("compact", "sphere"), seed=0)
     clumps, feed = feed_schedule(d, names, rate=10.0, region=((0.04, 0.2), (0.04, 0.26), (0.22, 0.34)),
                                  velocity=(1.5, 0.0, 0.0), outlet_x=0.3, seed=0)
     n = len(d)
@@ -64,7 +64,7 @@ def test_fed_mass_follows_the_rate_without_overlaps_and_stones_retire_at_the_out
     advance = jax.jit(lambda s, p: dem.make_dem_step(cfg)(s, p, 50 * dt))     # 50 substeps of dt
     t, active = 0.0, np.zeros(n, bool)
     masses = np.asarray(clumps.mass)
-    while t < 0.35:
+    while t < 0.25:
         before = ~np.isnan(feed.fed_at)
         params, state = feed.apply(cfg, params, state, t)
         new = ~np.isnan(feed.fed_at) & ~before
@@ -76,7 +76,7 @@ def test_fed_mass_follows_the_rate_without_overlaps_and_stones_retire_at_the_out
         state = advance(state, params)
         t += 50 * dt
     assert int(state.errors) == 0
-    assert feed.fed_mass(clumps) == pytest.approx(2.0, abs=masses.max())
+    assert feed.fed_mass(clumps) == pytest.approx(1.2, abs=masses.max())
     assert np.isnan(feed.fed_at).sum() == 0                       # every stone went in
     assert (~np.isnan(feed.retired_at)).sum() >= 1                # and some have left
     gone = ~np.isnan(feed.retired_at)

@@ -9,7 +9,7 @@ from stonejax.step import make_step
 
 
 def test_builtin_scenes_are_listed_and_load():
-    assert files.builtin() == ["held_stone", "settling_sphere", "shear_sphere"]
+    assert files.builtin() == ["held_stone", "one_stone", "settling_sphere", "shear_sphere"]
     for name in files.builtin():
         cfg, params, state, run = files.load(name)
         assert cfg.stones is not None and state.stones is not None
