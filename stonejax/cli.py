@@ -109,7 +109,9 @@ def _same_scene(snapshot, spec):
 
 def run_scene(scene, out, *, overrides=(), steps=None, t_end=None, every=None, restart=None, float32=False,
               progress=True):
-    """The ``run`` command as a function; returns the summary it writes to ``run.json``."""
+    """The ``run`` command as a function; returns the summary it writes to ``run.json``.
+    float64 (the default) switches on ``jax_enable_x64`` for the process; ``float32=True``
+    builds the scene in single precision and leaves the setting as it is."""
     import jax
 
     if not float32:
