@@ -81,3 +81,27 @@ def test_fed_mass_follows_the_rate_without_overlaps_and_stones_retire_at_the_out
     assert (~np.isnan(feed.retired_at)).sum() >= 1                # and some have left
     gone = ~np.isnan(feed.retired_at)
     assert not np.asarray(params.clumps.mask)[gone].any()        # retired: masked out
+
+
+def test_a_stone_out_of_play_is_invisible_to_the_water():
+    """The solid fraction of a fully masked stone is zero everywhere, and the other stones'
+    fraction is unchanged by it."""
+    from stonejax import coupling
+    from stonejax.config import Config
+    from stonejax.stones import library, pad_shapes
+
+    clumps = pad_shapes([library(0.03)["compact"], library(0.03)["sphere"]])
+    dx = 0.005
+    dcfg = dem.DEMConfig(n_stones=2, capacity=clumps.capacity, lo=(0.0, 0.0, 0.0), hi=(0.1, 0.1, 0.1), cell=0.05,
+                         skin=0.001, max_neighbors=4)
+    wall = ("no_slip", "no_slip")
+    cfg = Config(shape=(20, 20, 20), boundaries=(wall, wall, wall), stones=dcfg,
+                 coupling=coupling.Coupling(window=coupling.window_for(clumps, dx)))
+    body = rigid.init_body(np.array([[0.03, 0.05, 0.05], [0.07, 0.05, 0.05]]))
+    a_both, _ = coupling.solid_fraction(cfg, cfg.coupling, body, clumps, dx)
+    hidden = dataclasses.replace(clumps, mask=clumps.mask.at[0].set(False))
+    a_one, (_, cells, _) = coupling.solid_fraction(cfg, cfg.coupling, body, hidden, dx)
+    assert float(jnp.max(jnp.abs(cells[0]))) == 0.0
+    V = float(clumps.volume[1])
+    assert float(jnp.sum(a_one)) * dx ** 3 == pytest.approx(V, rel=1e-12)
+    assert float(jnp.sum(a_both)) * dx ** 3 == pytest.approx(V + float(clumps.volume[0]), rel=1e-12)
