@@ -22,7 +22,6 @@ from __future__ import annotations
 import dataclasses
 import math
 
-import jax
 import jax.numpy as jnp
 import numpy as np
 
@@ -104,9 +103,7 @@ def channel_reach(*, length: float = 2.0, width: float = 0.3, dx: float = 0.02, 
     for s in shapes:
         if s not in lib:
             raise ValueError(f"channel_reach: shape {s!r}: must be one of {sorted(lib)}")
-    clumps = pad_shapes([library(float(d))[s] for s, d in zip(shapes, diameters)], rho_s=rho_s)
-    clumps = jax.tree_util.tree_map(lambda a: a.astype(dtype) if jnp.issubdtype(a.dtype, jnp.floating) else a,
-                                    clumps)
+    clumps = pad_shapes([library(float(d))[s] for s, d in zip(shapes, diameters)], rho_s=rho_s, dtype=dtype)
     n = len(shapes)
     reach = np.max(np.linalg.norm(np.asarray(clumps.centres), axis=-1) + np.asarray(clumps.radii), axis=-1)
     ys = (np.arange(n) + 0.5) * W / n

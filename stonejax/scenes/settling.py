@@ -52,9 +52,7 @@ def settling_scene(re, *, d_over_dx=8.0, width=6.0, height=12.0, subcells=2, rat
     U = schiller_naumann_velocity(re, D, ratio)
     nu = U * D / re
     dt = min(0.07 * dx ** 2 / nu, 0.2 * dx / U)       # the wake is faster than U: CFL 0.5 needs 0.2
-    clumps = shapes.pad_shapes([shapes.from_spheres([((0.0, 0.0, 0.0), D / 2)])], rho_s=rho * ratio)
-    clumps = jax.tree_util.tree_map(lambda a: a.astype(dtype) if jnp.issubdtype(a.dtype, jnp.floating) else a,
-                                    clumps)
+    clumps = shapes.pad_shapes([shapes.from_spheres([((0.0, 0.0, 0.0), D / 2)])], rho_s=rho * ratio, dtype=dtype)
     Lx, Lz = nw * dx, nh * dx
     dcfg = dem.DEMConfig(n_stones=1, capacity=1, lo=(0.0, 0.0, 0.0), hi=(Lx, Lx, Lz), cell=Lx / 2,
                          skin=0.1 * dx, max_neighbors=0)

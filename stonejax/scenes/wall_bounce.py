@@ -108,7 +108,7 @@ def wall_bounce(*, h: float = 0.5, E: float = 2e7, law: str = "hertz", velocity:
         raise ValueError(f"wall_bounce: height = {height} diameters leaves no room above the start "
                          f"(gap {gap0:.4g} m + D); must be > {(gap0 + D + dx) / D:.3g}")
     rho_s = c["ratio"] * c["rho_f"]
-    clumps = shapes.pad_shapes([shapes.from_spheres([((0.0, 0.0, 0.0), D / 2)])], rho_s=rho_s)
+    clumps = shapes.pad_shapes([shapes.from_spheres([((0.0, 0.0, 0.0), D / 2)])], rho_s=rho_s, dtype=dtype)
     dcfg = dem.DEMConfig(n_stones=1, capacity=1, lo=(0.0, 0.0, 0.0), hi=(Lx, Lx, Lz), cell=Lx / 2,
                          skin=0.1 * dx, max_neighbors=0, law=law,
                          impact_speed=1.2 * c["speed"])
@@ -116,7 +116,7 @@ def wall_bounce(*, h: float = 0.5, E: float = 2e7, law: str = "hertz", velocity:
     cfg = Config(shape=(nw, nw, nh), boundaries=(wall, wall, wall), stones=dcfg,
                  coupling=coupling.Coupling(subcells=subcells, window=coupling.window_for(clumps, dx), force=force))
     dp = dem.DEMParams(contact=ct.contact_params(E=E, E_wall=E, h=h, mu=0.0, dtype=dtype),
-                       clumps=_cast(clumps, dtype), gravity=jnp.asarray([0.0, 0.0, -c["g"]], dtype))
+                       clumps=clumps, gravity=jnp.asarray([0.0, 0.0, -c["g"]], dtype))
     dt = cfl * dx / c["speed"]
     stiffest = dataclasses.replace(dp, contact=dataclasses.replace(dp.contact, E_wall=jnp.asarray(E_max or E, dtype)))
     cfg = dataclasses.replace(cfg, stones=dataclasses.replace(cfg.stones,
@@ -131,10 +131,6 @@ def wall_bounce(*, h: float = 0.5, E: float = 2e7, law: str = "hertz", velocity:
     state = init_state(cfg, params, pressure=np.broadcast_to(p, cfg.shape), stones=ds)
     return Bounce(step=make_step(cfg), state=state, params=params, dt=dt, config=cfg)
 
-
-def _cast(tree, dtype):
-    import jax
-    return jax.tree_util.tree_map(lambda a: a.astype(dtype) if jnp.issubdtype(a.dtype, jnp.floating) else a, tree)
 
 
 def gap_model(bounce: Bounce, t_obs, t_end: float | None = None):

@@ -471,13 +471,14 @@ def _clumps_jit(centres, radii, mask, rho_s, n):
     return jax.vmap(_clump_from_arrays, in_axes=(0, 0, 0, None, None))(centres, radii, mask, rho_s, n)
 
 
-def pad_shapes(shapes, capacity: int | None = None, *, rho_s=RHO_S, n: int = DEFAULT_SUBCELLS) -> Clump:
+def pad_shapes(shapes, capacity: int | None = None, *, rho_s=RHO_S, n: int = DEFAULT_SUBCELLS, dtype=None) -> Clump:
     """Stack shapes into one batched ``Clump`` with arrays (B, S, ...), S = ``capacity``
     (default: the largest sphere count), each stone in its principal frame with its mass and
     principal moments from the sub-cell integral (``vmap`` of ``clump_properties``).
 
     ``shapes``: a sequence of ``Shape`` or a dict name -> Shape. Raises ValueError naming
-    ``capacity`` when a shape has more spheres than the capacity.
+    ``capacity`` when a shape has more spheres than the capacity. ``dtype``: the floating
+    arrays' dtype (default: that of the integration, float64 under x64).
     """
     shapes = list(shapes.values()) if isinstance(shapes, dict) else list(shapes)
     if not shapes:
@@ -493,6 +494,9 @@ def pad_shapes(shapes, capacity: int | None = None, *, rho_s=RHO_S, n: int = DEF
     parts = [_padded(s, capacity) for s in shapes]
     c, r, m = (jnp.stack(x) for x in zip(*parts))
     clumps = _clumps_jit(c, r, m, jnp.asarray(rho_s, c.dtype), n)
+    if dtype is not None:
+        clumps = jax.tree_util.tree_map(lambda a: a.astype(dtype) if jnp.issubdtype(a.dtype, jnp.floating) else a,
+                                        clumps)
     clumps.__check_init__()
     return clumps
 
