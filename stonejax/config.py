@@ -173,6 +173,10 @@ def _with_fluid_walls(stones, boundaries):
     upper face at the DEM box's upper bound (which must be the fluid's n dx there:
     ``coupling.check_stones_in_domain``); walls already given are not doubled."""
     from .stones.dem import Wall
+    for axis, pair in enumerate(boundaries):
+        if stones.periodic[axis] and pair != (PERIODIC, PERIODIC):
+            raise ValueError(f"DEMConfig.periodic[{axis}] = True but Config.boundaries[{axis}] = {pair}: the "
+                             f"stones can wrap only along an axis that is periodic for the water too")
     walls = list(stones.walls)
     for axis, pair in enumerate(boundaries):
         for side, kind in enumerate(pair):

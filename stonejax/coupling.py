@@ -346,6 +346,12 @@ def check_stones_in_domain(config, params, stones):
                 raise ValueError(f"DEMConfig.hi[{a}] = {dem.hi[a]:.6g} m: the fluid's {'xyz'[a]}+ face ({kind}) is "
                                  f"at {want:.6g} m, and the stones' contact wall there is taken from the DEM box; "
                                  f"make them equal")
+    for a in range(3):
+        if dem.periodic[a]:
+            want = config.shape[a] * dx
+            if abs(dem.lo[a]) > 1e-6 * want or abs(dem.hi[a] - want) > 1e-6 * want:
+                raise ValueError(f"DEMConfig.lo[{a}], hi[{a}] = {dem.lo[a]:.6g}, {dem.hi[a]:.6g} m: a periodic "
+                                 f"axis of the stones must span the fluid's period [0, {want:.6g}] m")
     x = np.asarray(sphere_positions(stones.body, clumps.centres))
     r = np.asarray(clumps.radii)
     m = np.asarray(clumps.mask)

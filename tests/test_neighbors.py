@@ -176,3 +176,109 @@ def test_cell_table_overflow_flag():
     table, over = neighbors.cell_table(grid, x, jnp.ones(4, bool), 3)
     assert not bool(over)
     assert sorted(np.asarray(table[0]).tolist()) == [0, 1, 2]
+
+
+def _periodic_case(seed=3, n=120, box=0.4):
+    """Clumps in a box periodic along x and y (bounded, wall-free along z), dense enough that
+    many contacts straddle the seams."""
+    clumps, body = _random_clumps(n, box=box, seed=seed)
+    x = np.asarray(body.x).copy()
+    x[:, :2] = np.random.default_rng(seed + 1).uniform(0.0, box, size=(n, 2))   # across the seams too
+    body = dataclasses.replace(body, x=jnp.asarray(x))
+    cfg = _config(clumps, n, box=box, periodic=(True, True, False))
+    p = dem.DEMParams(contact=ct.contact_params(E=1e7, h=0.3, mu=0.4), clumps=clumps, gravity=jnp.zeros(3))
+    return dem.fit_config(cfg, p, body), p, body
+
+
+def _forces(cfg, p, body):
+    st = dem.init_state(cfg, p, body, check_overlap=False)
+    return dem._stone_forces_jit(cfg, p, body, st.nbr, 0.0)[:2]
+
+
+def test_periodic_forces_equal_minimum_image_all_pairs():
+    """Across the seams of a periodic box, the listed contact forces equal the brute-force
+    sum over every pair at its nearest image, and some of them act only through a seam."""
+    cfg, p, body = _periodic_case()
+    box = cfg.hi[0]
+    sp = dem.spheres_of(body, p.clumps)
+    n = sp.x.shape[0]
+    mat = ct.stone_material(p.contact)
+
+    def row(i):
+        d = neighbors.minimum_image(sp.x - sp.x[i], (box, box, None))
+        d2 = jnp.sum(d * d, -1)
+        good = sp.valid & sp.valid[i] & (sp.stone != sp.stone[i]) & (d2 > 0)
+        dist = jnp.sqrt(jnp.where(good, d2, 1.0))
+        nrm = d / dist[:, None]
+        delta = sp.r[i] + sp.r - dist
+        a_i, a_j = sp.r[i] - 0.5 * delta, sp.r - 0.5 * delta
+        vi = sp.v[i] + jnp.cross(sp.w[i], a_i[:, None] * nrm)
+        vj = sp.v + jnp.cross(sp.w, -a_j[:, None] * nrm)
+        f, _ = ct.pair_force(cfg.law, mat, delta, nrm, vi - vj, jnp.zeros((n, 3)), sp.r[i] * sp.r / (sp.r[i] + sp.r),
+                             sp.m[i] * sp.m / (sp.m[i] + sp.m), 0.0, good & (delta > 0))
+        return jnp.sum(f, 0)
+
+    f_ref = jax.lax.map(row, jnp.arange(n))
+    st = dem.init_state(cfg, p, body, check_overlap=False)
+    f, _, _ = jax.jit(dem.sphere_forces, static_argnums=0)(cfg, p, sp, st.nbr, 0.0)
+    scale = float(jnp.max(jnp.linalg.norm(f_ref, axis=1)))
+    np.testing.assert_allclose(np.asarray(f), np.asarray(f_ref), rtol=0, atol=1e-12 * scale)
+    # the same sum without images misses forces: the seams carry contacts
+    plain = _config(p.clumps, cfg.n_stones, box=box)
+    f_plain, _ = _forces(dem.fit_config(plain, p, body), p, body)
+    f_per, _ = _forces(cfg, p, body)
+    assert float(jnp.max(jnp.abs(f_plain - f_per))) > 0.01 * scale
+
+
+def test_periodic_forces_do_not_see_which_image_a_stone_is_in():
+    """Moving stones by whole periods (positions are never wrapped) changes no force or
+    torque beyond round-off."""
+    cfg, p, body = _periodic_case()
+    box = cfg.hi[0]
+    f0, t0 = _forces(cfg, p, body)
+    k = np.random.default_rng(9).integers(-3, 4, size=(cfg.n_stones, 2))
+    shifted = np.asarray(body.x).copy()
+    shifted[:, :2] += k * box
+    f1, t1 = _forces(cfg, p, dataclasses.replace(body, x=jnp.asarray(shifted)))
+    scale = float(jnp.max(jnp.abs(f0)))
+    assert scale > 0
+    np.testing.assert_allclose(np.asarray(f1), np.asarray(f0), rtol=0, atol=1e-9 * scale)
+    np.testing.assert_allclose(np.asarray(t1), np.asarray(t0), rtol=0, atol=1e-9 * scale)
+
+
+def test_periodic_stone_rests_on_the_bed_across_the_seam():
+    """A stone lying across the periodic seam of a bed feels the bed spheres on both sides:
+    its contact force equals that of the same stone one period further on."""
+    L, W = 0.3, 0.2
+    bed = rough_bed(L, W, radius=(0.012, 0.018), top_range=0.01, z_top=0.03, seed=1)
+    clumps = shapes.pad_shapes([shapes.library(0.04)["compact"]])
+    r_max = float(jnp.max(clumps.radii))
+    cfg = dem.DEMConfig(n_stones=1, capacity=clumps.capacity, lo=(0, 0, 0), hi=(L, W, 0.2),
+                        cell=1.01 * (r_max + 0.018 + 0.002), skin=0.002, max_neighbors=0, bed_neighbors=12,
+                        periodic=(True, False, False))
+    table = neighbors.bed_table(cfg.grid, jnp.asarray(bed.centres), jnp.asarray(bed.radii))
+    p = dem.DEMParams(contact=ct.contact_params(E=1e7, h=0.3, mu=0.4), clumps=clumps, gravity=jnp.zeros(3), bed=table)
+    top = float(np.max(np.asarray(bed.centres)[:, 2] + np.asarray(bed.radii)))
+    forces = []
+    for x in (0.0, L, -2 * L):
+        body = rigid.init_body(np.array([[x, 0.1, top + 0.004]]))
+        forces.append(np.asarray(_forces(cfg, p, body)[0]))
+    assert forces[0][0, 2] > 0                             # the bed pushes it up, through the seam
+    for f in forces[1:]:
+        np.testing.assert_allclose(f, forces[0], rtol=1e-9, atol=0)
+
+
+def test_periodic_axis_needs_three_cells_and_a_periodic_fluid():
+    import pytest
+
+    from stonejax.config import Config
+    with pytest.raises(ValueError, match="periodic axis x.*needs at least 3"):
+        dem.DEMConfig(n_stones=1, capacity=1, lo=(0, 0, 0), hi=(0.1, 1, 1), cell=0.05, skin=0.01,
+                      periodic=(True, False, False))
+    with pytest.raises(ValueError, match=r"DEMConfig.periodic = .*three booleans"):
+        dem.DEMConfig(n_stones=1, capacity=1, lo=(0, 0, 0), hi=(1, 1, 1), cell=0.05, skin=0.01, periodic=(1, 0))
+    stones = dem.DEMConfig(n_stones=1, capacity=1, lo=(0, 0, 0), hi=(1, 1, 1), cell=0.05, skin=0.01,
+                           periodic=(True, False, False))
+    wall = ("no_slip", "no_slip")
+    with pytest.raises(ValueError, match=r"DEMConfig.periodic\[0\] = True but Config.boundaries\[0\]"):
+        Config(shape=(10, 10, 10), boundaries=(wall, wall, wall), stones=stones)

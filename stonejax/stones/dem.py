@@ -96,6 +96,9 @@ class DEMConfig:
         largest r_i + r_j + skin); ``skin`` [m].
       max_neighbors, cell_capacity: partners per sphere and spheres per cell.
       bed_neighbors: bed partners per sphere (0: no bed).
+      periodic: per axis, whether the box [lo, hi) is one period of a periodic domain there
+        (contacts across it by the minimum image; positions are not wrapped, see
+        ``stones.neighbors``).
     """
 
     n_stones: int
@@ -112,6 +115,7 @@ class DEMConfig:
     max_neighbors: int = 12
     cell_capacity: int = 8
     bed_neighbors: int = 0
+    periodic: tuple = (False, False, False)
 
     def __post_init__(self):
         _positive_int("n_stones", self.n_stones)
@@ -129,7 +133,11 @@ class DEMConfig:
         if not all(isinstance(w, Wall) for w in walls):
             raise ValueError(f"DEMConfig.walls = {walls!r}: must be a sequence of Wall")
         object.__setattr__(self, "walls", walls)
-        object.__setattr__(self, "grid", nb.cell_grid(self.lo, self.hi, self.cell))
+        per = tuple(self.periodic)
+        if len(per) != 3 or not all(isinstance(p, (bool, np.bool_)) for p in per):
+            raise ValueError(f"DEMConfig.periodic = {self.periodic!r}: must be three booleans (x, y, z)")
+        object.__setattr__(self, "periodic", tuple(bool(p) for p in per))
+        object.__setattr__(self, "grid", nb.cell_grid(self.lo, self.hi, self.cell, self.periodic))
 
     @property
     def n_spheres(self) -> int:
@@ -211,16 +219,17 @@ def _comps(a):
     return tuple(a[:, i] for i in range(3))
 
 
-def _contacts(law, mat, sp, xj, vj, wj, rj, mj, valid_j, xi, dt):
+def _contacts(law, mat, sp, xj, vj, wj, rj, mj, valid_j, xi, dt, period=(None, None, None)):
     """Forces of the contacts in the slots (N, K) of each sphere; partner data given per
-    slot (vectors as 3-tuples of (N, K) arrays; ``vj``/``wj`` None for fixed partners).
+    slot (vectors as 3-tuples of (N, K) arrays; ``vj``/``wj`` None for fixed partners);
+    ``period``: the periodic axes' periods [m] (separations by the minimum image).
 
     Returns (force, torque about the sphere centre) as 3-tuples of (N,) arrays, and the new
     springs (3, N, K)."""
     col = lambda t: tuple(c[:, None] for c in t)
     x_i, v_i, w_i = col(sp["x"]), col(sp["v"]), col(sp["w"])
     r_i, m_i = sp["r"][:, None], sp["m"][:, None]
-    d = tuple(xj[a] - x_i[a] for a in range(3))
+    d = nb.minimum_image(tuple(xj[a] - x_i[a] for a in range(3)), period)
     d2 = ct.dot(d, d)
     good = valid_j & (d2 > 0)
     dist = jnp.sqrt(jnp.where(good, d2, 1.0))
@@ -259,7 +268,7 @@ def sphere_forces(config: DEMConfig, params: DEMParams, sp: Spheres, nbr: nb.Nei
         jj = jnp.where(ok, j, 0)
         gather = lambda t: tuple(c[jj] for c in t)
         fi, ti, xi = _contacts(law, ct.stone_material(p), soa, gather(soa["x"]), gather(soa["v"]), gather(soa["w"]),
-                               sp.r[jj], sp.m[jj], ok, nbr.xi, dt)
+                               sp.r[jj], sp.m[jj], ok, nbr.xi, dt, config.grid.period)
         f, t = add(f, fi), add(t, ti)
     if params.bed is not None and config.bed_neighbors > 0:
         bed = params.bed
@@ -268,7 +277,7 @@ def sphere_forces(config: DEMConfig, params: DEMParams, sp: Spheres, nbr: nb.Nei
         jj = jnp.where(ok, j, 0)
         xb = tuple(bed.centres[:, a][jj] for a in range(3))
         fi, ti, bed_xi = _contacts(law, ct.stone_material(p), soa, xb, None, None, bed.radii[jj], None, ok,
-                                   nbr.bed_xi, dt)
+                                   nbr.bed_xi, dt, config.grid.period)
         f, t = add(f, fi), add(t, ti)
     if config.walls:
         # one pass per wall over all spheres (W is small and static): (N,) arrays only, sums
@@ -439,7 +448,7 @@ def _check_overlaps(config, params, body, nbr, tolerance):
         idx = np.asarray(nbr.idx)
         i, k = np.nonzero(idx < x.shape[0])
         j = idx[i, k]
-        ov = r[i] + r[j] - np.linalg.norm(x[j] - x[i], axis=1)
+        ov = r[i] + r[j] - np.linalg.norm(_folded(x[j] - x[i], config.grid.period), axis=1)
         if ov.size and ov.max() > tolerance:
             a = int(np.argmax(ov))
             raise ValueError(f"stones {stone[i[a]]} and {stone[j[a]]} overlap at the start by {ov[a]:.4g} m "
@@ -449,7 +458,7 @@ def _check_overlaps(config, params, body, nbr, tolerance):
         i, k = np.nonzero(bidx < params.bed.radii.shape[0])
         j = bidx[i, k]
         bc, br = np.asarray(params.bed.centres), np.asarray(params.bed.radii)
-        ov = r[i] + br[j] - np.linalg.norm(bc[j] - x[i], axis=1)
+        ov = r[i] + br[j] - np.linalg.norm(_folded(bc[j] - x[i], config.grid.period), axis=1)
         if ov.size and ov.max() > tolerance:
             a = int(np.argmax(ov))
             raise ValueError(f"stone {stone[i[a]]} overlaps bed sphere {j[a]} at the start by {ov[a]:.4g} m; "
@@ -460,6 +469,15 @@ def _check_overlaps(config, params, body, nbr, tolerance):
             a = int(np.argmax(ov))
             raise ValueError(f"stone {stone[a]} overlaps wall {w_id} (normal {w.normal}, offset {w.offset}) at the "
                              f"start by {ov[a]:.4g} m; move it inside the domain")
+
+
+def _folded(d, period):
+    """Host ``neighbors.minimum_image`` of (..., 3) separations."""
+    d = np.array(d, float)
+    for a, p in enumerate(period):
+        if p is not None:
+            d[..., a] -= p * np.round(d[..., a] / p)
+    return d
 
 
 def _set_error(state: DEMState, bits) -> DEMState:

@@ -146,6 +146,7 @@ class Feed:
         return params, dataclasses.replace(state, body=body, nbr=nbr)
 
     def _site_free(self, config, params, mask, x, q, k) -> bool:
+        from .dem import _folded
         from .rigid import quat_rotate
         c = params.clumps
         centres, radii = np.asarray(c.centres), np.asarray(c.radii)
@@ -157,12 +158,12 @@ class Feed:
         sel = mask.copy()
         sel[k] = False
         if sel.any():
-            d = np.linalg.norm(mine[:, None] - others[sel][None], axis=-1)
+            d = np.linalg.norm(_folded(mine[:, None] - others[sel][None], config.grid.period), axis=-1)
             if np.any(d < rk[:, None] + radii[sel][None] + config.skin):
                 return False
         if params.bed is not None:
             bc, br = np.asarray(params.bed.centres), np.asarray(params.bed.radii)
-            d = np.linalg.norm(mine[:, None] - bc[None], axis=-1)
+            d = np.linalg.norm(_folded(mine[:, None] - bc[None], config.grid.period), axis=-1)
             if np.any(d < rk[:, None] + br[None]):
                 return False
         for wall in config.walls:

@@ -28,6 +28,13 @@ partner), so the history survives any reordering.
 
 The bed. Bed spheres never move: their cell table is built once, when the scene is set up
 (``bed_table``), and a rebuild only searches it for the partners of the moving spheres.
+
+Periodic axes. Along an axis marked periodic the box [lo, hi) is one period L = hi - lo:
+positions are not wrapped (a stone's x keeps growing as it travels, so trajectories stay
+continuous), its cell is taken modulo L, the 27-cell stencil wraps, and every separation is
+the minimum image d - L round(d / L) (``minimum_image``). The cells of a periodic axis tile
+the period exactly (side L / dims, at least ``cell``), and it needs at least three of them,
+or the stencil would visit one cell twice.
 """
 from __future__ import annotations
 
@@ -43,19 +50,43 @@ import numpy as np
 
 @dataclasses.dataclass(frozen=True)
 class CellGrid:
-    """Static cell grid over the box [lo, hi] [m] with cubic cells of side ``cell`` [m]."""
+    """Static cell grid over the box [lo, hi] [m]: cells of side ``sides`` [m] per axis (one
+    side ``cell`` on every bounded axis, the period over the cell count on a periodic one);
+    ``period`` [m] per axis, None where bounded."""
 
     lo: tuple
     cell: float
     dims: tuple
+    sides: tuple = None
+    period: tuple = (None, None, None)
+
+    def __post_init__(self):
+        if self.sides is None:
+            object.__setattr__(self, "sides", (self.cell,) * 3)
 
     @property
     def n_cells(self) -> int:
         return int(np.prod(self.dims))
 
+    @property
+    def periodic(self) -> bool:
+        return any(p is not None for p in self.period)
 
-def cell_grid(lo, hi, cell) -> CellGrid:
-    """The cell grid covering [lo, hi] with cells of side at least ``cell`` [m]."""
+
+def minimum_image(d, period):
+    """The separations ``d`` (3-tuple of arrays, or (..., 3) array) [m] reduced to the nearest
+    periodic image along the axes where ``period`` [m] is not None."""
+    if all(p is None for p in period):
+        return d
+    fold = lambda c, p: c if p is None else c - p * jnp.round(c / p)
+    if isinstance(d, tuple):
+        return tuple(fold(c, p) for c, p in zip(d, period))
+    return jnp.stack([fold(d[..., a], p) for a, p in enumerate(period)], axis=-1)
+
+
+def cell_grid(lo, hi, cell, periodic=(False, False, False)) -> CellGrid:
+    """The cell grid covering [lo, hi] with cells of side at least ``cell`` [m]; the axes
+    flagged in ``periodic`` wrap with period hi - lo."""
     lo = tuple(float(v) for v in lo)
     hi = tuple(float(v) for v in hi)
     if len(lo) != 3 or len(hi) != 3:
@@ -64,14 +95,27 @@ def cell_grid(lo, hi, cell) -> CellGrid:
         raise ValueError(f"cell grid box lo = {lo}, hi = {hi}: need finite lo < hi on every axis")
     if not (math.isfinite(float(cell)) and float(cell) > 0):
         raise ValueError(f"cell = {cell!r}: the cell side must be > 0 m")
+    periodic = tuple(bool(p) for p in periodic)
     dims = tuple(max(1, int((b - a) // float(cell))) for a, b in zip(lo, hi))
-    side = max((b - a) / d for a, b, d in zip(lo, hi, dims))  # >= cell on every axis
-    return CellGrid(lo=lo, cell=float(side), dims=dims)
+    bounded = [(b - a) / d for a, b, d, p in zip(lo, hi, dims, periodic) if not p]
+    side = max(bounded) if bounded else float(cell)          # >= cell on every bounded axis
+    for a in range(3):
+        if periodic[a] and dims[a] < 3:
+            raise ValueError(f"periodic axis {'xyz'[a]}: the period hi - lo = {hi[a] - lo[a]:.4g} m holds "
+                             f"{dims[a]} neighbour cells of side >= {float(cell):.4g} m; it needs at least 3")
+    sides = tuple((b - a) / d if p else side for a, b, d, p in zip(lo, hi, dims, periodic))
+    period = tuple(b - a if p else None for a, b, p in zip(lo, hi, periodic))
+    return CellGrid(lo=lo, cell=float(min(sides)), dims=dims, sides=sides, period=period)
 
 
 def cell_ids(grid: CellGrid, x):
-    """(..., 3) integer cell coordinates of points, clamped into the grid."""
-    c = jnp.floor((x - jnp.asarray(grid.lo, x.dtype)) / grid.cell).astype(jnp.int32)
+    """(..., 3) integer cell coordinates of points, clamped into the grid on bounded axes and
+    taken modulo the period on periodic ones."""
+    rel = x - jnp.asarray(grid.lo, x.dtype)
+    if grid.periodic:
+        rel = jnp.stack([rel[..., a] if p is None else jnp.mod(rel[..., a], p) for a, p in enumerate(grid.period)],
+                        axis=-1)
+    c = jnp.floor(rel / jnp.asarray(grid.sides, x.dtype)).astype(jnp.int32)
     return jnp.clip(c, 0, jnp.asarray(grid.dims, jnp.int32) - 1)
 
 
@@ -109,7 +153,10 @@ _OFFSETS = np.array(list(itertools.product((-1, 0, 1), repeat=3)), np.int32)
 def candidates(grid: CellGrid, table, x):
     """(N, 27 capacity) ids in the 27 cells around each point (sentinel where empty)."""
     c = cell_ids(grid, x)[:, None, :] + jnp.asarray(_OFFSETS)[None]
-    inside = jnp.all((c >= 0) & (c < jnp.asarray(grid.dims, jnp.int32)), axis=-1)
+    dims = jnp.asarray(grid.dims, jnp.int32)
+    wrap = jnp.asarray([p is not None for p in grid.period])
+    c = jnp.where(wrap, jnp.mod(c, dims), c)
+    inside = jnp.all((c >= 0) & (c < dims), axis=-1)
     flat = jnp.where(inside, _flat(grid, c), grid.n_cells)
     return table[flat].reshape(x.shape[0], -1)
 
@@ -199,7 +246,7 @@ def build(grid: CellGrid, x, radii, stone, valid, skin, old: NeighborList, *, ce
         table, over_cells = cell_table(grid, x, valid, cell_capacity)
         cand = candidates(grid, table, x)
         cj = jnp.minimum(cand, n - 1)
-        d2 = jnp.sum((x[cj] - x[:, None, :]) ** 2, axis=-1)
+        d2 = jnp.sum(minimum_image(x[cj] - x[:, None, :], grid.period) ** 2, axis=-1)
         reach = radii[:, None] + radii[cj] + skin
         ok = (cand < n) & valid[:, None] & (stone[cj] != stone[:, None]) & (d2 < reach * reach)
         idx, over_k = _compact(cand, ok, k, n)
@@ -210,7 +257,7 @@ def build(grid: CellGrid, x, radii, stone, valid, skin, old: NeighborList, *, ce
         m = bed.radii.shape[0]
         cand = candidates(grid, bed.table, x)
         cj = jnp.minimum(cand, m - 1)
-        d2 = jnp.sum((bed.centres[cj] - x[:, None, :]) ** 2, axis=-1)
+        d2 = jnp.sum(minimum_image(bed.centres[cj] - x[:, None, :], grid.period) ** 2, axis=-1)
         reach = radii[:, None] + bed.radii[cj] + skin
         ok = (cand < m) & valid[:, None] & (d2 < reach * reach)
         bed_idx, over_b = _compact(cand, ok, kb, m)
