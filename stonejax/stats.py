@@ -1,5 +1,5 @@
-"""Statistics of stone motion, the paper's outputs for the one-stone experiment (its
-Figures 11-12): trajectories with the contact state, saltations, lateral spread.
+"""Statistics of stone motion, the paper's outputs: the one-stone experiment (its Figures
+11-12) and the cloud of stones (its Figures 14-20).
 
 - ``track``: a scan over fluid steps recording every stone's centre of gravity and whether it
   touches anything (a nonzero contact force (12) at the step's last DEM substep).
@@ -7,6 +7,24 @@ Figures 11-12): trajectories with the contact state, saltations, lateral spread.
 - ``lateral_spread``: the standard deviation of y over the recorded path.
 - ``relative_to_viewer``: positions seen from a viewer moving downstream at a given speed
   (the paper's Figure 18).
+- ``sample``: a scan recording, every few steps, the stones' state and forces and the
+  water's velocity and liquid-fraction profiles over a section; ``profiles`` turns a record
+  into the paper's vertical profiles averaged over the section and the time window, and
+  ``force_balance`` sums the forces on all stones against their weight.
+
+Forces on a stone, per record interval of k fluid steps of dt:
+
+- fluid: (10)-(11) as the step holds it over each fluid step, averaged over the k steps;
+- contact (12), all of it (stones, bed and walls): M (v_end - v_start) / (k dt) - fluid - M g.
+  This is exact, not an estimate: over a fluid step the DEM's velocity Verlet substeps
+  change M v by the trapezoidal sum of the contact force over the substeps plus the held
+  fluid force and the weight, so this is the contact force's mean over the interval;
+- collision, the stone-stone part of the contact force (the momentum exchange between
+  stones): evaluated at the end of each interval (an instantaneous sample; its time mean is
+  unbiased for a stationary run, but noisier than the interval means).
+
+Sign convention: forces on the stones; z is normal to the bed (the channel's frame,
+``params.gravity_for_slope``), heights are measured from the highest bed top.
 """
 from __future__ import annotations
 
@@ -62,3 +80,182 @@ def relative_to_viewer(t, x, speed: float):
     x = np.array(x, float, copy=True)
     x[..., 0] -= speed * np.asarray(t, float).reshape((-1,) + (1,) * (x.ndim - 2))
     return x
+
+
+# ----------------------------------------------------------------------------------------
+# The cloud of stones: records, profiles, force balance (Figures 14-20)
+# ----------------------------------------------------------------------------------------
+
+def collision_forces(config, params, state):
+    """(B, 3) stone-stone contact force on each stone [N] at ``state`` (no bed, no walls)."""
+    import dataclasses
+
+    from .stones import dem
+    dcfg = config.stones
+    if not dcfg.pairs:
+        return jnp.zeros_like(state.stones.body.x)
+    pairs_only = dataclasses.replace(dcfg, walls=(), bed_neighbors=0)
+    dp = dataclasses.replace(params.stones, bed=None)
+    f, _, _ = dem.stone_forces(pairs_only, dp, state.stones.body, state.stones.nbr, 0.0)
+    return f
+
+
+def sample(step, config, params, state, n_records: int, every: int, section=None):
+    """(final state, record) over ``n_records`` x ``every`` calls of ``step(state, params)``.
+
+    ``section`` (x0, x1) [m]: the part of the reach the water profiles average over (x taken
+    modulo the reach length; default the whole reach). ``record`` (numpy arrays, leading axis
+    the record): t (R,) [s]; x, v (R, B, 3) at the end of each interval; fluid, contact
+    (R, B, 3) [N], their means over it; collision (R, B, 3) [N], the stone-stone force at its
+    end; active (B,) (stones in play, from the clumps' masks); water_u, liquid (R, nz): the
+    water's mean velocity along x [m/s] and the liquid fraction over the section (fluid cells
+    only, weighted by 1 - a: the water, not the stones); z (nz,) cell heights [m]; mass (B,),
+    volume (B,), gravity (3,), dt, every."""
+    for name, v in (("n_records", n_records), ("every", every)):
+        if not (isinstance(v, int) and not isinstance(v, bool) and v >= 1):
+            raise ValueError(f"sample: {name} = {v!r}: must be an integer >= 1")
+    if config.stones is None:
+        raise ValueError("sample: the scene has no stones (Config.stones is None)")
+    nx, ny, nz = config.shape
+    dx = float(params.dx)
+    L = nx * dx
+    x0, x1 = (0.0, L) if section is None else (float(section[0]), float(section[1]))
+    if not (0.0 <= x0 < x1 <= L):
+        raise ValueError(f"sample: section = {section!r}: must be (x0, x1) with 0 <= x0 < x1 <= {L:.6g} m")
+    xc = (np.arange(nx) + 0.5) * dx
+    in_section = jnp.asarray((xc >= x0) & (xc < x1), params.dx.dtype)[:, None, None]
+    clumps = params.stones.clumps
+    mass = clumps.mass
+    g = params.stones.gravity
+    dt = params.dt
+
+    def water_profiles(s):
+        ux = s.u[0]
+        uc = 0.5 * (ux + jnp.roll(ux, -1, axis=0)) if ux.shape[0] == nx else 0.5 * (ux[:-1] + ux[1:])
+        f = jnp.ones_like(s.a) if s.f is None else s.f
+        w = in_section * f * (1.0 - s.a)
+        wz = jnp.sum(w, axis=(0, 1))
+        return jnp.sum(w * uc, axis=(0, 1)) / jnp.maximum(wz, 1e-30), jnp.sum(in_section * f, axis=(0, 1)) / (
+            jnp.sum(in_section) * ny)
+
+    def interval(s, _):
+        v0 = s.stones.body.v
+
+        def inner(c, _):
+            c = step(c, params)
+            return c, c.fluid_force[0]
+
+        s, ff = jax.lax.scan(inner, s, None, length=every)
+        fluid = jnp.mean(ff, axis=0)
+        contact = mass[:, None] * (s.stones.body.v - v0) / (every * dt) - fluid - mass[:, None] * g
+        wu, lf = water_profiles(s)
+        return s, (s.t, s.stones.body.x, s.stones.body.v, fluid, contact, collision_forces(config, params, s), wu, lf)
+
+    final, out = jax.jit(lambda s: jax.lax.scan(interval, s, None, length=n_records))(state)
+    names = ("t", "x", "v", "fluid", "contact", "collision", "water_u", "liquid")
+    rec = {k: np.asarray(v, float) for k, v in zip(names, out)}
+    rec.update(active=np.asarray(jnp.any(clumps.mask, axis=-1)), z=(np.arange(nz) + 0.5) * dx,
+               mass=np.asarray(mass, float), volume=np.asarray(clumps.volume, float),
+               diameter=np.asarray(clumps.diameter, float), gravity=np.asarray(g, float), dt=float(dt),
+               every=every, length=L, width=ny * dx, section=(x0, x1))
+    return final, rec
+
+
+SIZE_CLASSES = ((0.03, 0.06), (0.06, 0.09), (0.09, 0.12))   # the paper's Figure 15 [m]
+
+
+def profiles(rec: dict, *, bed_top: float, dz: float | None = None, top: float | None = None, start: int = 0,
+             classes=SIZE_CLASSES, rho_w: float = 1000.0) -> dict:
+    """The paper's vertical profiles from a ``sample`` record, averaged over its section and
+    the records from ``start`` on; heights zeta from ``bed_top`` [m], bins ``dz`` [m] (default
+    the cell) up to ``top`` (default the grid's top). Stones count in the bin of their centre.
+
+    Returns a dict of (nbins,) arrays: zeta [m] (bin centres); stone_u (mean stone velocity
+    along x, NaN where no stone came) and water_u [m/s] (Figure 14); existence (C, nbins),
+    per size class of ``classes`` (equal-volume diameter ranges [m]), the probability of
+    finding a stone of that class in each bin (each row sums to 1; NaN for a class without
+    stones) (Figure 15); volume_density (stone volume per volume, Figure 16); fluid_x,
+    fluid_z, contact_x, contact_z, collision_x, collision_z: forces on stones per unit volume
+    [N/m^3] (Figures 17, 19); and the stresses integrated from the top down to each bin's
+    lower edge [Pa] (Figure 20):
+    tau_total (the weight of the mixture along the slope above each level, which the bed
+    carries in uniform flow), tau_contact and sigma_contact (minus the contact force density
+    integrated from the top: the shear and normal stress the stones pass down by contact),
+    tau_collision (the same for the stone-stone part alone); plus counts (stone samples per
+    bin) and the record window (t0, t1)."""
+    t = rec["t"][start:]
+    if t.size < 1:
+        raise ValueError(f"profiles: start = {start}: the record has {rec['t'].size} entries")
+    x, v = rec["x"][start:], rec["v"][start:]
+    act = rec["active"]
+    x0, x1 = rec["section"]
+    zg = rec["z"]
+    dz = float(dz or (zg[1] - zg[0]))
+    top = float(top if top is not None else zg[-1] + 0.5 * (zg[1] - zg[0]))
+    edges = bed_top + np.arange(0.0, top - bed_top + 0.5 * dz, dz)
+    nb_ = edges.size - 1
+    if nb_ < 1:
+        raise ValueError(f"profiles: dz = {dz!r} m leaves no bin between bed_top = {bed_top} and top = {top} m")
+    xm = np.mod(x[..., 0], rec["length"])
+    sel = act[None, :] & (xm >= x0) & (xm < x1)
+    b = np.digitize(x[..., 2], edges) - 1
+    sel &= (b >= 0) & (b < nb_)
+    n_rec = t.size
+    bin_vol = (x1 - x0) * rec["width"] * dz
+    counts = np.bincount(b[sel], minlength=nb_)[:nb_].astype(float)
+
+    def per_bin(values):                      # sum over stones and records, per bin
+        return np.bincount(b[sel], weights=values[sel], minlength=nb_)[:nb_]
+
+    with np.errstate(invalid="ignore", divide="ignore"):
+        stone_u = per_bin(v[..., 0]) / counts
+    vol = np.broadcast_to(rec["volume"][None, :], sel.shape)
+    out = {"zeta": 0.5 * (edges[:-1] + edges[1:]) - bed_top, "counts": counts, "stone_u": stone_u,
+           "volume_density": per_bin(vol) / (n_rec * bin_vol), "window": (float(t[0]), float(t[-1]))}
+    for name in ("fluid", "contact", "collision"):
+        f = rec[name][start:]
+        for a, ax in ((0, "x"), (2, "z")):
+            out[f"{name}_{ax}"] = per_bin(f[..., a]) / (n_rec * bin_vol)
+    # the water: cell profiles averaged over the window, onto the bins
+    wb = np.digitize(zg, edges) - 1
+    ok = (wb >= 0) & (wb < nb_)
+    wu = np.mean(rec["water_u"][start:], axis=0)
+    lf = np.mean(rec["liquid"][start:], axis=0)
+    n_w = np.bincount(wb[ok], minlength=nb_)[:nb_]
+    with np.errstate(invalid="ignore", divide="ignore"):
+        out["water_u"] = np.bincount(wb[ok], weights=(wu * lf)[ok], minlength=nb_)[:nb_] / np.bincount(
+            wb[ok], weights=lf[ok], minlength=nb_)[:nb_]
+    liquid = np.bincount(wb[ok], weights=lf[ok], minlength=nb_)[:nb_] / np.maximum(n_w, 1)
+    # existence probability per size class
+    d = np.broadcast_to(rec["diameter"][None, :], sel.shape)
+    ex = []
+    for lo, hi in classes:
+        c = sel & (d >= lo) & (d < hi)
+        h = np.bincount(b[c], minlength=nb_)[:nb_].astype(float)
+        ex.append(h / h.sum() if h.sum() > 0 else np.full(nb_, np.nan))
+    out["existence"] = np.stack(ex)
+    out["classes"] = tuple(classes)
+    # stresses integrated from the top: tau(z) = int_z^top f dz'
+    from_top = lambda f: np.cumsum((f * dz)[::-1])[::-1]
+    g = rec["gravity"]
+    c = out["volume_density"]
+    rho_s = np.sum(rec["mass"][act]) / np.sum(rec["volume"][act])
+    rho_mix = rho_w * np.clip(liquid - c, 0.0, None) + rho_s * c
+    out["tau_total"] = from_top(rho_mix * g[0])
+    out["tau_contact"] = -from_top(out["contact_x"])
+    out["sigma_contact"] = -from_top(out["contact_z"])
+    out["tau_collision"] = -from_top(out["collision_x"])
+    return out
+
+
+def force_balance(rec: dict, start: int = 0) -> dict:
+    """The forces on all stones in play, summed and averaged over the records from ``start``
+    on [N]: fluid (3,), contact (3,), weight (3,) (M g summed), and ``residual`` = |fluid +
+    contact + weight| / |weight|, which is the stones' mean acceleration over their weight:
+    near zero in a statistically steady run."""
+    act = rec["active"]
+    fluid = np.mean(np.sum(rec["fluid"][start:][:, act], axis=1), axis=0)
+    contact = np.mean(np.sum(rec["contact"][start:][:, act], axis=1), axis=0)
+    weight = np.sum(rec["mass"][act]) * rec["gravity"]
+    res = float(np.linalg.norm(fluid + contact + weight) / np.linalg.norm(weight))
+    return {"fluid": fluid, "contact": contact, "weight": weight, "residual": res}

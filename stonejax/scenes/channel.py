@@ -2,10 +2,12 @@
 a bed of fixed spheres of irregular radii whose tops vary within 0.02 m, air above, and
 stones released near the upstream end (the paper's one-stone experiment, its Figures 11-12).
 
-The reach is periodic along the flow (x) for the water, with free-slip side walls and a
-free-slip lid over the air: uniform flow down a long channel, seen over a few metres. The
-stones do not wrap around: the run ends when the first stone reaches the downstream end
-(the DEM has no periodic images yet). Physics: (1)-(4) with the Smagorinsky model (3) and
+The reach is periodic along the flow (x), for the water and for the stones (a stone that
+leaves downstream comes back upstream, with contacts across the seam), with free-slip side
+walls and a free-slip lid over the air: uniform flow down a long channel, seen over a few
+metres. The one-stone scene ends its run when the stone nears the downstream end, so that
+its trajectory is one pass over the reach; ``cloud_reach`` keeps the stones circulating
+at the concentration of the paper's feed. Physics: (1)-(4) with the Smagorinsky model (3) and
 van Driest damping, the VOF free surface (6), the bed and stones as solid fraction (5), (7),
 the fluid force (10)-(11) and DEM contacts (12)-(15) with the bed, the walls and each other.
 
@@ -62,7 +64,8 @@ def channel_reach(*, length: float = 2.0, width: float = 0.3, dx: float = 0.02, 
                   top_range: float = 0.02, air: float = 0.5, shapes=("compact",), diameters=(0.06,),
                   rho_s: float = 2650.0, release_x: float = 0.3, E: float = 5e7, h: float = 0.11,
                   mu: float = 0.5, law: str = "linear", subcells: int = 2, cfl: float = 0.3,
-                  velocity: float | None = None, force: str = "volume", seed: int = 0, dtype=None) -> Reach:
+                  velocity: float | None = None, force: str = "volume", seed: int = 0, stones=None,
+                  capacities=(8, 8, 8), dtype=None) -> Reach:
     """The periodic reach (module docstring): ``length`` x ``width`` [m] of bed, water to the
     Manning depth of ``discharge`` / ``channel_width`` over it, ``air`` x depth of air above.
     One stone per entry of ``shapes`` / ``diameters`` (library names, nominal diameters [m]),
@@ -71,7 +74,12 @@ def channel_reach(*, length: float = 2.0, width: float = 0.3, dx: float = 0.02, 
     1 h = 0.11). ``velocity``: the speed [m/s] that sizes dt = cfl dx / velocity (default twice
     the Manning mean velocity). ``force``: the fluid force of ``coupling.Coupling``; the
     volume integral (10)-(11) by default, since with the exchange force the stones hover over
-    the bed on an excess squeeze (README, the paper's channel)."""
+    the bed on an excess squeeze (README, the paper's channel). ``stones``: a callable
+    ``(length, width, bed_top, depth, dtype) -> (clumps, x, q)`` placing other stones, at
+    rest (``cloud_reach``); ``shapes``, ``diameters`` and ``release_x`` are then unused.
+    ``capacities``: the DEM's list capacities (partners per sphere, bed partners per sphere,
+    spheres per cell; ``dem.DEMConfig``), which a run cannot grow: a cloud that packs on the
+    bed needs more than one stone."""
     from .. import coupling
     from ..config import Config
     from ..params import gravity_for_slope, make_params
@@ -99,25 +107,31 @@ def channel_reach(*, length: float = 2.0, width: float = 0.3, dx: float = 0.02, 
     nz = math.ceil((bed_base + (1 + air) * depth) / dx)
     L, W, H = nx * dx, ny * dx, nz * dx
     bed = bedmod.rough_bed(L, W, radius=(r_lo, r_hi), top_range=top_range, z_top=bed_base, seed=seed)
-    lib = library(1.0)
-    for s in shapes:
-        if s not in lib:
-            raise ValueError(f"channel_reach: shape {s!r}: must be one of {sorted(lib)}")
-    clumps = pad_shapes([library(float(d))[s] for s, d in zip(shapes, diameters)], rho_s=rho_s, dtype=dtype)
-    n = len(shapes)
-    reach = np.max(np.linalg.norm(np.asarray(clumps.centres), axis=-1) + np.asarray(clumps.radii), axis=-1)
-    ys = (np.arange(n) + 0.5) * W / n
-    x0 = np.stack([np.full(n, release_x), ys, bed_base + reach + 0.25 * dx], axis=-1)
+    if stones is None:
+        lib = library(1.0)
+        for s in shapes:
+            if s not in lib:
+                raise ValueError(f"channel_reach: shape {s!r}: must be one of {sorted(lib)}")
+        clumps = pad_shapes([library(float(d))[s] for s, d in zip(shapes, diameters)], rho_s=rho_s, dtype=dtype)
+        n = len(shapes)
+        reach = np.max(np.linalg.norm(np.asarray(clumps.centres), axis=-1) + np.asarray(clumps.radii), axis=-1)
+        ys = (np.arange(n) + 0.5) * W / n
+        x0 = np.stack([np.full(n, release_x), ys, bed_base + reach + 0.25 * dx], axis=-1)
+        q0 = None
+    else:
+        clumps, x0, q0 = stones(L, W, bed_base, depth, dtype)
+        n = clumps.radii.shape[0]
     r_max = float(np.max(np.asarray(clumps.radii)))
     dcfg = dem.DEMConfig(n_stones=n, capacity=clumps.capacity, lo=(0.0, 0.0, 0.0), hi=(L, W, H),
                          cell=1.01 * (max(2 * r_max, r_max + r_hi) + 0.1 * dx), skin=0.1 * dx, law=law,
-                         max_neighbors=8 if n > 1 else 0, bed_neighbors=8, cell_capacity=8,
-                         impact_speed=2 * u_mean)
+                         max_neighbors=capacities[0] if n > 1 else 0, bed_neighbors=capacities[1],
+                         cell_capacity=capacities[2],
+                         impact_speed=2 * u_mean, periodic=(True, False, False))
     table = neighbors.bed_table(dcfg.grid, jnp.asarray(bed.centres, dtype), jnp.asarray(bed.radii, dtype))
     g = gravity_for_slope(slope)
     dp = dem.DEMParams(contact=ct.contact_params(E=E, h=h, mu=mu, dtype=dtype), clumps=clumps,
                        gravity=jnp.asarray(g, dtype), bed=table)
-    body = rigid.init_body(x0, dtype=dtype)
+    body = rigid.init_body(x0, q=q0, dtype=dtype)
     dcfg = dem.fit_config(dcfg, dp, body)
     side = ("free_slip", "free_slip")
     cfg = Config(shape=(nx, ny, nz), boundaries=(("periodic", "periodic"), side, ("no_slip", "free_slip")),
@@ -145,6 +159,106 @@ def channel_reach(*, length: float = 2.0, width: float = 0.3, dx: float = 0.02, 
     info = {"q": q, "u_mean": u_mean, "k_s": k_s, "froude": u_mean / math.sqrt(9.81 * depth), "cells": cfg.shape,
             "bed_spheres": int(bed.radii.shape[0])}
     return Reach(config=cfg, params=params, state=state, dt=dt, depth=depth, bed_top=bed_base, info=info)
+
+
+# The paper's cloud: 360 kg fed in 4 s; its grain-size distribution (30-120 mm, its Figure 9)
+# is not given numerically: three classes of equal-volume diameter and mass fraction, an
+# ASSUMPTION of this scene; four shapes of 8-9 spheres.
+GRAIN_SIZES = ((0.045, 0.25), (0.075, 0.40), (0.105, 0.35))
+CLOUD_SHAPES = ("compact", "disc", "blade", "rod")
+
+
+def cloud_mass_per_area(feed_mass: float = 360.0, feed_time: float = 4.0, channel_width: float = 1.0,
+                        stone_speed: float = 2.65) -> float:
+    """Stone mass per bed area [kg/m^2] in a reach that carries the paper's feed in steady
+    state: the feed rate over the channel width and the stones' mean speed (the paper
+    measured 2.65 m/s)."""
+    for name, v in (("feed_mass", feed_mass), ("feed_time", feed_time), ("channel_width", channel_width),
+                    ("stone_speed", stone_speed)):
+        if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
+            raise ValueError(f"cloud: {name} = {v!r}: must be a number > 0")
+    return feed_mass / feed_time / (channel_width * stone_speed)
+
+
+def place_cloud(diameters, names, *, length: float, width: float, z_range, rho_s: float = 2650.0, seed: int = 0,
+                gap: float = 0.0, attempts: int = 500, dtype=None):
+    """(clumps, x, q): the stones of ``diameters`` / ``names`` at random non-overlapping poses
+    (random orientations), largest first: every sphere at least ``gap`` [m] from every sphere
+    of another stone (along x periodic over ``length``: the minimum image), from the side
+    walls y = 0 and ``width``, and inside ``z_range`` (lo, hi) [m]. A stone that finds no free
+    site in ``attempts`` draws is refused with the concentration that was asked for."""
+    from ..stones import library, pad_shapes
+    from ..stones.rigid import quat_rotate
+
+    diameters = np.asarray(diameters, float)
+    lib = {}
+    shapes = []
+    for d, s in zip(diameters, names):
+        lib.setdefault(float(d), library(float(d)))
+        shapes.append(lib[float(d)][str(s)])
+    clumps = pad_shapes(shapes, rho_s=rho_s, dtype=dtype)
+    centres, radii, mask = (np.asarray(a) for a in (clumps.centres, clumps.radii, clumps.mask))
+    centres = centres.astype(float)
+    rng = np.random.default_rng(seed)
+    n = len(shapes)
+    x, q = np.zeros((n, 3)), np.zeros((n, 4))
+    placed_x, placed_r = np.zeros((0, 3)), np.zeros(0)
+    lo, hi = z_range
+    for k in np.argsort(-diameters, kind="stable"):
+        c, r = centres[k][mask[k]], radii[k][mask[k]].astype(float)
+        for _ in range(attempts):
+            qk = rng.standard_normal(4)
+            qk /= np.linalg.norm(qk)
+            arm = np.asarray(quat_rotate(jnp.broadcast_to(jnp.asarray(qk), c.shape[:-1] + (4,)), jnp.asarray(c)))
+            span_lo, span_hi = np.min(arm - r[:, None], axis=0), np.max(arm + r[:, None], axis=0)
+            if np.any(span_hi[1:] - span_lo[1:] > np.array([width - 2 * gap, hi - lo])):
+                continue
+            p = np.array([rng.uniform(0.0, length), rng.uniform(gap - span_lo[1], width - gap - span_hi[1]),
+                          rng.uniform(lo - span_lo[2], hi - span_hi[2])])
+            sph = arm + p
+            d = sph[:, None] - placed_x[None]
+            d[..., 0] -= length * np.round(d[..., 0] / length)
+            if not np.any(np.linalg.norm(d, axis=-1) < r[:, None] + placed_r[None] + gap):
+                break
+        else:
+            vol = float(np.sum(np.asarray(clumps.volume)))
+            raise ValueError(f"cloud: no free site for stone {k} (diameter {diameters[k]:.3g} m) after {attempts} "
+                             f"draws: {n} stones of {vol:.3g} m^3 in {length * width * (hi - lo):.3g} m^3 of water; "
+                             f"lower the stone mass or widen the reach")
+        x[k], q[k] = p, qk
+        placed_x, placed_r = np.concatenate([placed_x, sph]), np.concatenate([placed_r, r])
+    return clumps, x, q
+
+
+def cloud_reach(*, grain_sizes=GRAIN_SIZES, shapes=CLOUD_SHAPES, feed_mass: float = 360.0, feed_time: float = 4.0,
+                stone_speed: float = 2.65, mass_per_area: float | None = None, **reach) -> Reach:
+    """The paper's cloud of stones on a periodic reach (``stone_cloud_reach``): the stone mass
+    per bed area of its feed in steady state (``cloud_mass_per_area``, or ``mass_per_area``
+    [kg/m^2]) drawn from ``grain_sizes`` (rows of equal-volume diameter [m] and mass
+    fraction) and ``shapes`` with the reach's seed, placed at rest at random in the water
+    (``place_cloud``). ``reach``: the keywords of ``channel_reach``. ``info`` gains the
+    stones' diameters, shape names and total mass."""
+    from ..stones.feed import stones_from_distribution
+
+    rho_s = reach.get("rho_s", 2650.0)
+    seed = reach.get("seed", 0)
+    per_area = mass_per_area or cloud_mass_per_area(feed_mass, feed_time, reach.get("channel_width", 1.0),
+                                                    stone_speed)
+    drawn = {}
+
+    def stones(L, W, bed_top, depth, dtype):
+        d, names = stones_from_distribution(grain_sizes, per_area * L * W, shapes=shapes, rho_s=rho_s, seed=seed)
+        drawn.update(diameters=d, names=names)
+        dx = reach.get("dx", 0.02)
+        return place_cloud(d, names, length=L, width=W, z_range=(bed_top + 0.25 * dx, bed_top + depth),
+                           rho_s=rho_s, seed=seed, gap=0.1 * dx, dtype=dtype)
+
+    reach.setdefault("capacities", (16, 12, 24))
+    out = channel_reach(stones=stones, **reach)
+    mass = float(np.sum(np.asarray(out.params.stones.clumps.mass)))
+    info = {**out.info, "diameters": drawn["diameters"].tolist(), "shapes": drawn["names"].tolist(),
+            "stone_mass": mass, "mass_per_area": per_area}
+    return dataclasses.replace(out, info=info)
 
 
 def from_spec(spec: dict, dtype=None):

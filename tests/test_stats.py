@@ -1,0 +1,107 @@
+"""The cloud statistics (``stats.sample``, ``profiles``, ``force_balance``): the profiles of a
+record built by hand against their definitions, the contact force of a record against the
+DEM's own contact force, and the cloud scene's stones: the feed's mass per area, no
+overlaps at the start, bad input."""
+import dataclasses
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from stonejax import stats
+
+
+def _record(n_rec=4, seed=0):
+    """A record of 3 stones of diameters 45, 75, 105 mm at heights 0.05, 0.05, 0.15 m above
+    a bed top at 0.04 m, with chosen velocities and forces."""
+    rng = np.random.default_rng(seed)
+    z = np.array([0.09, 0.09, 0.19])
+    x = np.zeros((n_rec, 3, 3))
+    x[..., 0] = rng.uniform(0, 2.0, (n_rec, 3)) + 2.0 * rng.integers(0, 3, (n_rec, 3))   # unwrapped
+    x[..., 1] = 0.1
+    x[..., 2] = z
+    v = np.zeros_like(x)
+    v[..., 0] = [1.0, 2.0, 3.0]
+    f = np.zeros_like(x)
+    f[..., 0] = [1.0, 3.0, 5.0]
+    f[..., 2] = -2.0
+    d = np.array([0.045, 0.075, 0.105])
+    vol = np.pi / 6 * d ** 3
+    return {"t": np.arange(1, n_rec + 1) * 0.01, "x": x, "v": v, "fluid": f, "contact": -2 * f, "collision": 0 * f,
+            "water_u": np.ones((n_rec, 10)) * np.linspace(0, 2, 10), "liquid": np.ones((n_rec, 10)),
+            "active": np.ones(3, bool), "z": (np.arange(10) + 0.5) * 0.02, "mass": 2650 * vol, "volume": vol,
+            "diameter": d, "gravity": np.array([0.5, 0.0, -9.8]), "dt": 0.01, "every": 1, "length": 2.0,
+            "width": 0.3, "section": (0.0, 2.0)}
+
+
+def test_profiles_of_a_hand_made_record():
+    rec = _record()
+    p = stats.profiles(rec, bed_top=0.04, dz=0.02)
+    bin_vol = 2.0 * 0.3 * 0.02
+    k1, k2 = 2, 7                                   # zeta 0.05 and 0.15 m
+    np.testing.assert_allclose(p["zeta"][[k1, k2]], [0.05, 0.15])
+    np.testing.assert_allclose(p["stone_u"][[k1, k2]], [1.5, 3.0])
+    assert np.isnan(p["stone_u"][0])
+    np.testing.assert_allclose(p["volume_density"][k1], (rec["volume"][0] + rec["volume"][1]) / bin_vol)
+    np.testing.assert_allclose(p["fluid_x"][[k1, k2]], [4.0 / bin_vol, 5.0 / bin_vol])
+    np.testing.assert_allclose(p["contact_z"][[k1, k2]], [8.0 / bin_vol, 4.0 / bin_vol])
+    # one stone per size class: each class found in one bin only
+    np.testing.assert_allclose(p["existence"][:, k1], [1.0, 1.0, 0.0])
+    np.testing.assert_allclose(p["existence"][:, k2], [0.0, 0.0, 1.0])
+    np.testing.assert_allclose(np.sum(p["existence"], axis=1), 1.0)
+    # stresses integrated from the top: below both stones the contact passes down all of it
+    np.testing.assert_allclose(p["tau_contact"][0], 2 * (1.0 + 3.0 + 5.0) / (2.0 * 0.3))
+    np.testing.assert_allclose(p["sigma_contact"][0], -(8 + 4.0) / (2.0 * 0.3))
+    np.testing.assert_allclose(p["tau_contact"][3:], 2 * 5.0 / (2.0 * 0.3))     # at the lower edges above the lower pair
+    # the water's profile, binned: the mean of the cell values in each bin
+    np.testing.assert_allclose(p["water_u"][:8], np.linspace(0, 2, 10)[2:], rtol=1e-12)
+    bal = stats.force_balance(rec)
+    np.testing.assert_allclose(bal["fluid"] + bal["contact"], -bal["fluid"])
+    with pytest.raises(ValueError, match="start = 9"):
+        stats.profiles(rec, bed_top=0.04, start=9)
+
+
+def test_sample_contact_force_is_the_dem_contact_force():
+    """With one DEM substep per fluid step, the record's contact force (from the momentum
+    change) equals the trapezoid of the DEM's own contact force at the two ends of the
+    step: a sphere landing on the floor of a closed box of water."""
+    from stonejax.scenes.settling import settling_scene
+    from stonejax.step import make_step
+    cfg, params, state, info = settling_scene(10.0, d_over_dx=4, width=3.0, height=4.0)
+    from stonejax.stones import contact as ct
+    cfg = dataclasses.replace(cfg, stones=dataclasses.replace(cfg.stones, n_sub=1))
+    soft = ct.contact_params(E=1e5, h=0.3, dtype=params.dx.dtype)        # one substep resolves it
+    params = dataclasses.replace(params, stones=dataclasses.replace(params.stones, contact=soft))
+    body = state.stones.body
+    D = info["diameter"]
+    body = dataclasses.replace(body, x=body.x.at[0, 2].set(0.5 * D + 1e-4), v=body.v.at[0, 2].set(-0.05))
+    state = dataclasses.replace(state, stones=dataclasses.replace(state.stones, body=body))
+    step = make_step(cfg)
+    forces = []
+    final, rec = stats.sample(step, cfg, params, state, n_records=12, every=1)
+    # the DEM's own contact force at the end of each step, from a plain rollout
+    s = state
+    for _ in range(12):
+        s = jax.jit(step)(s, params)
+        forces.append(np.asarray(s.stones.force))
+    prev = np.concatenate([np.asarray(state.stones.force)[None], np.asarray(forces[:-1])])
+    trapezoid = 0.5 * (prev + np.asarray(forces))
+    assert np.all(np.isfinite(trapezoid)) and np.abs(trapezoid[..., 2]).max() > 0     # it lands
+    np.testing.assert_allclose(rec["contact"], trapezoid, rtol=0, atol=1e-9 * np.abs(trapezoid).max())
+    np.testing.assert_allclose(rec["x"][-1], np.asarray(final.stones.body.x), rtol=0, atol=0)
+
+
+def test_cloud_reach_holds_the_feed_mass_per_area_without_overlap():
+    from stonejax.scenes.channel import cloud_mass_per_area, cloud_reach
+    r = cloud_reach(length=0.6, width=0.3, dx=0.03, dtype=jnp.float32)    # init_state refuses any overlap
+    per_area = cloud_mass_per_area()
+    assert per_area == pytest.approx(360 / 4 / 2.65)
+    m_small = 2650 * np.pi / 6 * 0.045 ** 3
+    assert abs(r.info["stone_mass"] - per_area * 0.6 * 0.3) <= m_small     # within one (smallest) stone
+    assert r.config.stones.periodic == (True, False, False)
+    assert len(set(r.info["shapes"])) == 4
+    with pytest.raises(ValueError, match="no free site"):
+        cloud_reach(length=0.3, width=0.3, dx=0.03, mass_per_area=400.0)
+    with pytest.raises(ValueError, match="stone_speed = -1"):
+        cloud_mass_per_area(stone_speed=-1)
