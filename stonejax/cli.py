@@ -24,6 +24,8 @@ import sys
 import time
 
 TRAJECTORY = "trajectory.csv"
+STATS = "stats.h5"
+_SERIES = ("t", "x", "v", "fluid", "contact", "collision", "water_u", "liquid")
 RECORD_EVERY = 10       # steps between trajectory records (or the snapshot interval, if it does not divide it)
 
 
@@ -86,6 +88,39 @@ def _read_trajectory(path, t_max):
         if float(v[0]) <= t_max * (1 + 1e-12):
             rows.append((float(v[0]), int(v[1]), *map(float, v[2:])))
     return rows
+
+
+def _write_stats(path, records, meta):
+    """The statistics records of a cloud run (``stats.sample``, joined) to HDF5, crash-safe."""
+    import h5py
+    import numpy as np
+
+    from . import stats
+    from .io.hdf5 import atomic_path
+    rec = stats.join(records)
+    with atomic_path(path) as tmp, h5py.File(tmp, "w") as f:
+        for k, v in rec.items():
+            if k in _SERIES or k in ("active", "z", "mass", "volume", "diameter", "gravity"):
+                f.create_dataset(k, data=np.asarray(v))
+            else:
+                f.attrs[k] = v
+        for k, v in meta.items():
+            f.attrs[k] = v
+
+
+def read_stats(path, t_max=float("inf")) -> dict:
+    """A cloud run's statistics record (``stats.h5``) up to ``t_max`` [s], as ``stats.sample``
+    returns it, with the run's ``bed_top`` and ``stats_start``."""
+    import h5py
+    import numpy as np
+    with h5py.File(path, "r") as f:
+        rec = {k: np.asarray(f[k]) for k in f}
+        rec.update({k: (tuple(v) if k == "section" else v.item() if hasattr(v, "item") else v)
+                    for k, v in f.attrs.items()})
+    keep = rec["t"] <= t_max * (1 + 1e-12)
+    for k in _SERIES:
+        rec[k] = rec[k][keep]
+    return rec
 
 
 def _same_scene(snapshot, spec):
@@ -161,15 +196,32 @@ def run_scene(scene, out, *, overrides=(), steps=None, t_end=None, every=None, r
     bar = _Progress(total, dt, int(state.step)) if progress else None
     record = math.gcd(every, RECORD_EVERY)          # steps per compiled chunk: a record each
     stop_x = run.get("stop_x")
+    cloud = run.get("stats")
+    records = []
+    if cloud is not None:
+        from . import stats
+        if restart is not None and (out / STATS).is_file():
+            records = [read_stats(out / STATS, float(state.t))]
+        meta = {"bed_top": cloud["bed_top"], "stats_start": cloud["start"]}
     t0 = time.perf_counter()
     error = stopped = None
     while int(state.step) < total:
         k = min(record, total - int(state.step))
         try:
-            state = rollout(step, state, params, k, chunk=k)
+            if cloud is None:
+                state = rollout(step, state, params, k, chunk=k)
+            else:                                   # one statistics record per chunk
+                new, rec = stats.sample(step, cfg, params, state, n_records=1, every=k)
+                if int(new.errors):
+                    raise SimulationError(int(new.errors), int(new.error_step), float(new.dt_stable),
+                                          last_good_state=state)
+                state = new
+                records.append(rec)
         except SimulationError as e:
             error = str(e)
             break
+        if records and int(state.step) % every == 0:
+            _write_stats(out / STATS, records, meta)
         rows += _trajectory_rows(state)
         output.maybe_write(state)
         if bar:
@@ -184,6 +236,8 @@ def run_scene(scene, out, *, overrides=(), steps=None, t_end=None, every=None, r
         output.write_index(tuple(state.p.shape))
     if rows:
         _write_trajectory(traj, rows)
+    if records:
+        _write_stats(out / STATS, records, meta)
     summary = {"scene": attrs["scene_name"], "steps": int(state.step), "t": float(state.t), "dt": dt, "stopped": stopped,
                "wall_s": wall, "errors": int(state.errors), "error": error, "platform": attrs["platform"],
                "dtype": attrs["dtype"], "cells": list(cfg.shape)}
@@ -209,7 +263,21 @@ def plot_run(folder):
         raise ValueError(f"{path}: no rows")
     png = folder / "trajectory.png"
     trajectory_png(png, rows[:, 0], rows[:, 1].astype(int), rows[:, 2:5])
-    return [png]
+    written = [png]
+    if (folder / STATS).is_file():                  # a cloud run: the profiles of Figures 14-20
+        from . import stats
+        from .io.plot import profiles_png
+        rec = read_stats(folder / STATS)
+        start = int(np.searchsorted(rec["t"], rec["stats_start"]))
+        if start >= rec["t"].size:
+            raise ValueError(f"{folder / STATS}: no record after the spin-up (stats_start = {rec['stats_start']:g} s, "
+                             f"last record at t = {rec['t'][-1]:.4g} s); run longer")
+        prof = stats.profiles(rec, bed_top=rec["bed_top"], start=start)
+        if profiles_png(folder / "profiles.png", prof):
+            written.append(folder / "profiles.png")
+        else:
+            print("stonejax plot: profiles.png needs matplotlib (pip install matplotlib)", file=sys.stderr)
+    return written
 
 
 def main(argv=None):

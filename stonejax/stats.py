@@ -28,6 +28,8 @@ Sign convention: forces on the stones; z is normal to the bed (the channel's fra
 """
 from __future__ import annotations
 
+import functools
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -107,10 +109,11 @@ def sample(step, config, params, state, n_records: int, every: int, section=None
     modulo the reach length; default the whole reach). ``record`` (numpy arrays, leading axis
     the record): t (R,) [s]; x, v (R, B, 3) at the end of each interval; fluid, contact
     (R, B, 3) [N], their means over it; collision (R, B, 3) [N], the stone-stone force at its
-    end; active (B,) (stones in play, from the clumps' masks); water_u, liquid (R, nz): the
-    water's mean velocity along x [m/s] and the liquid fraction over the section (fluid cells
-    only, weighted by 1 - a: the water, not the stones); z (nz,) cell heights [m]; mass (B,),
-    volume (B,), gravity (3,), dt, every."""
+    end; water_u, liquid (R, nz): the water's mean velocity along x [m/s] and the liquid
+    fraction over the section (weighted by 1 - a: the water, not the stones); and, constant
+    over the record: active (B,) (stones in play, from the clumps' masks), z (nz,) cell
+    heights [m], mass, volume, diameter (B,), gravity (3,), dt, every, length, width, section.
+    The program is compiled once per (step, config, n_records, every, section)."""
     for name, v in (("n_records", n_records), ("every", every)):
         if not (isinstance(v, int) and not isinstance(v, bool) and v >= 1):
             raise ValueError(f"sample: {name} = {v!r}: must be an integer >= 1")
@@ -120,45 +123,66 @@ def sample(step, config, params, state, n_records: int, every: int, section=None
     dx = float(params.dx)
     L = nx * dx
     x0, x1 = (0.0, L) if section is None else (float(section[0]), float(section[1]))
-    if not (0.0 <= x0 < x1 <= L):
+    if not (0.0 <= x0 < x1 <= L * (1 + 1e-9)):
         raise ValueError(f"sample: section = {section!r}: must be (x0, x1) with 0 <= x0 < x1 <= {L:.6g} m")
     xc = (np.arange(nx) + 0.5) * dx
     in_section = jnp.asarray((xc >= x0) & (xc < x1), params.dx.dtype)[:, None, None]
+    final, out = _sampler(step, config, n_records, every)(params, state, in_section)
+    names = ("t", "x", "v", "fluid", "contact", "collision", "water_u", "liquid")
+    rec = {k: np.asarray(v, float) for k, v in zip(names, out)}
     clumps = params.stones.clumps
-    mass = clumps.mass
-    g = params.stones.gravity
-    dt = params.dt
+    rec.update(active=np.asarray(jnp.any(clumps.mask, axis=-1)), z=(np.arange(nz) + 0.5) * dx,
+               mass=np.asarray(clumps.mass, float), volume=np.asarray(clumps.volume, float),
+               diameter=np.asarray(clumps.diameter, float), gravity=np.asarray(params.stones.gravity, float),
+               dt=float(params.dt), every=every, length=L, width=ny * dx, section=(x0, x1))
+    return final, rec
 
-    def water_profiles(s):
+
+@functools.lru_cache(maxsize=32)
+def _sampler(step, config, n_records, every):
+    nx = config.shape[0]
+
+    def water_profiles(s, in_section):
         ux = s.u[0]
         uc = 0.5 * (ux + jnp.roll(ux, -1, axis=0)) if ux.shape[0] == nx else 0.5 * (ux[:-1] + ux[1:])
         f = jnp.ones_like(s.a) if s.f is None else s.f
         w = in_section * f * (1.0 - s.a)
         wz = jnp.sum(w, axis=(0, 1))
-        return jnp.sum(w * uc, axis=(0, 1)) / jnp.maximum(wz, 1e-30), jnp.sum(in_section * f, axis=(0, 1)) / (
-            jnp.sum(in_section) * ny)
+        return (jnp.sum(w * uc, axis=(0, 1)) / jnp.maximum(wz, 1e-30),
+                jnp.sum(in_section * f, axis=(0, 1)) / (jnp.sum(in_section) * f.shape[1]))
 
-    def interval(s, _):
-        v0 = s.stones.body.v
+    def run(params, state, in_section):
+        mass = params.stones.clumps.mass[:, None]
+        g = params.stones.gravity
 
-        def inner(c, _):
-            c = step(c, params)
-            return c, c.fluid_force[0]
+        def interval(s, _):
+            v0 = s.stones.body.v
 
-        s, ff = jax.lax.scan(inner, s, None, length=every)
-        fluid = jnp.mean(ff, axis=0)
-        contact = mass[:, None] * (s.stones.body.v - v0) / (every * dt) - fluid - mass[:, None] * g
-        wu, lf = water_profiles(s)
-        return s, (s.t, s.stones.body.x, s.stones.body.v, fluid, contact, collision_forces(config, params, s), wu, lf)
+            def inner(c, _):
+                c = step(c, params)
+                return c, c.fluid_force[0]
 
-    final, out = jax.jit(lambda s: jax.lax.scan(interval, s, None, length=n_records))(state)
-    names = ("t", "x", "v", "fluid", "contact", "collision", "water_u", "liquid")
-    rec = {k: np.asarray(v, float) for k, v in zip(names, out)}
-    rec.update(active=np.asarray(jnp.any(clumps.mask, axis=-1)), z=(np.arange(nz) + 0.5) * dx,
-               mass=np.asarray(mass, float), volume=np.asarray(clumps.volume, float),
-               diameter=np.asarray(clumps.diameter, float), gravity=np.asarray(g, float), dt=float(dt),
-               every=every, length=L, width=ny * dx, section=(x0, x1))
-    return final, rec
+            s, ff = jax.lax.scan(inner, s, None, length=every)
+            fluid = jnp.mean(ff, axis=0)
+            contact = mass * (s.stones.body.v - v0) / (every * params.dt) - fluid - mass * g
+            wu, lf = water_profiles(s, in_section)
+            return s, (s.t, s.stones.body.x, s.stones.body.v, fluid, contact, collision_forces(config, params, s),
+                       wu, lf)
+
+        return jax.lax.scan(interval, state, None, length=n_records)
+
+    return jax.jit(run)
+
+
+def join(records) -> dict:
+    """One record from consecutive ``sample`` records (of one run)."""
+    records = list(records)
+    if not records:
+        raise ValueError("join: no records")
+    out = dict(records[0])
+    for k in ("t", "x", "v", "fluid", "contact", "collision", "water_u", "liquid"):
+        out[k] = np.concatenate([r[k] for r in records])
+    return out
 
 
 SIZE_CLASSES = ((0.03, 0.06), (0.06, 0.09), (0.09, 0.12))   # the paper's Figure 15 [m]

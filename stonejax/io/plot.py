@@ -61,3 +61,44 @@ def _raster(path, t, stone, x, width=900, height=300, pad=12):
         panels.append(img)
     write_png(path, np.concatenate([panels[0], np.full((8, width, 3), 255, np.uint8), panels[1]]))
     return path
+
+
+def profiles_png(path, prof: dict, *, title=None):
+    """The paper's Figures 14-17, 19 and 20 from ``stats.profiles``: six panels over the
+    height above the bed. Needs matplotlib; returns False (and writes nothing) without it."""
+    try:
+        import matplotlib
+        matplotlib.use("Agg")
+        import matplotlib.pyplot as plt
+    except ImportError:
+        return False
+    z = prof["zeta"]
+    fig, ax = plt.subplots(1, 6, figsize=(18, 4.5), sharey=True)
+    ax[0].plot(prof["water_u"], z, label="water")
+    ax[0].plot(prof["stone_u"], z, "o-", ms=3, label="stones")
+    ax[0].set_xlabel("velocity along x [m/s] (Fig. 14)")
+    ax[0].set_ylabel("height above the bed top [m]")
+    ax[0].legend()
+    for (lo, hi), p in zip(prof["classes"], prof["existence"]):
+        ax[1].plot(p, z, label=f"{lo * 1e3:.0f}-{hi * 1e3:.0f} mm")
+    ax[1].set_xlabel("existence probability (Fig. 15)")
+    ax[1].legend()
+    ax[2].plot(100 * prof["volume_density"], z)
+    ax[2].set_xlabel("stone volume density [%] (Fig. 16)")
+    for name, style in (("fluid", "-"), ("contact", "--"), ("collision", ":")):
+        ax[3].plot(prof[f"{name}_x"], z, style, label=name)
+        ax[4].plot(prof[f"{name}_z"], z, style, label=name)
+    ax[3].set_xlabel("force on stones along x [N/m3] (Figs. 17, 19)")
+    ax[4].set_xlabel("force on stones along z [N/m3]")
+    ax[3].legend()
+    ax[5].plot(prof["tau_total"], z, label="total (mixture weight)")
+    ax[5].plot(prof["tau_contact"], z, "--", label="stone contacts")
+    ax[5].plot(prof["tau_collision"], z, ":", label="stone-stone")
+    ax[5].set_xlabel("shear stress from the surface [Pa] (Fig. 20)")
+    ax[5].legend()
+    t0, t1 = prof["window"]
+    fig.suptitle(title or f"profiles averaged over t = {t0:.2f}-{t1:.2f} s")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return True

@@ -282,3 +282,25 @@ def from_spec(spec: dict, dtype=None):
     run = {"dt": reach.dt, "steps": math.ceil(r["t_end"] / reach.dt - 1e-9),
            "stop_x": reach.config.shape[0] * float(reach.params.dx) - max(s["diameters"])}
     return reach.config, reach.params, reach.state, run
+
+
+def cloud_from_spec(spec: dict, dtype=None):
+    """(config, params, state, run) of a checked cloud scene file (``scenes.files.read``):
+    ``run`` holds dt [s], steps (to ``[run] t_end``), no stop_x (the stones circulate), and
+    ``stats``: the time from which statistics records count
+    (``[run] stats_start``, after the spin-up) and the bed top [m] that heights start from."""
+    c, b, s, k, cl, r = (spec[t] for t in ("channel", "bed", "stones", "contact", "cloud", "run"))
+    if not b["radius_min"] <= b["radius_max"]:
+        raise ValueError(f"[bed] radius_min = {b['radius_min']}: must be <= radius_max = {b['radius_max']}")
+    if not r["stats_start"] < r["t_end"]:
+        raise ValueError(f"[run] stats_start = {r['stats_start']}: must be < t_end = {r['t_end']} [s]")
+    reach = cloud_reach(grain_sizes=[tuple(g) for g in cl["grain_sizes"]], shapes=tuple(s["shapes"]),
+                        feed_mass=cl["feed_mass"], feed_time=cl["feed_time"], stone_speed=cl["stone_speed"],
+                        mass_per_area=cl["mass_per_area"] or None, length=c["length"], width=c["width"],
+                        dx=c["dx"], slope=c["slope"], discharge=c["discharge"], channel_width=c["channel_width"],
+                        air=c["air"], bed_radius=(b["radius_min"], b["radius_max"]), top_range=b["top_range"],
+                        seed=b["seed"], rho_s=s["density"], subcells=s["subcells"], law=k["law"], E=k["E"],
+                        h=k["h"], mu=k["mu"], cfl=r["cfl"], dtype=dtype)
+    run = {"dt": reach.dt, "steps": math.ceil(r["t_end"] / reach.dt - 1e-9), "stop_x": None,
+           "stats": {"start": r["stats_start"], "bed_top": reach.bed_top}}
+    return reach.config, reach.params, reach.state, run

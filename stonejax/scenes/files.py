@@ -49,6 +49,24 @@ _CHANNEL_SCHEMA = {
     "run": {"t_end": (float, "> 0", 1.0), "cfl": (float, "> 0", 0.3), "seed": (int, ">= 0", 0)},
 }
 
+# the cloud of stones on a periodic reach (``channel.cloud_reach``): a file with a [cloud] table
+_CLOUD_SCHEMA = {
+    **{k: v for k, v in _CHANNEL_SCHEMA.items() if k not in ("stones", "run")},
+    "stones": {"shapes": ("shapes", None, ["compact", "disc", "blade", "rod"]), "density": (float, "> 0", 2650.0),
+               "subcells": (int, ">= 1", 2)},
+    "cloud": {"grain_sizes": ("grain_sizes", None, [[0.045, 0.25], [0.075, 0.40], [0.105, 0.35]]),
+              "feed_mass": (float, "> 0", 360.0), "feed_time": (float, "> 0", 4.0),
+              "stone_speed": (float, "> 0", 2.65), "mass_per_area": (float, ">= 0", 0.0)},
+    "run": {"t_end": (float, "> 0", 2.0), "cfl": (float, "> 0", 0.3), "seed": (int, ">= 0", 0),
+            "stats_start": (float, ">= 0", 1.0)},
+}
+
+
+def _schema_of(raw: dict) -> dict:
+    if "cloud" in raw:
+        return _CLOUD_SCHEMA
+    return _CHANNEL_SCHEMA if "channel" in raw else _SCHEMA
+
 
 def builtin() -> list[str]:
     """Names of the scene files shipped with the package."""
@@ -104,6 +122,16 @@ def _check(where, kind, rule, value):
                                                           and math.isfinite(v) and v > 0 for v in value)):
             raise bad("must be a non-empty list of numbers > 0")
         return [float(v) for v in value]
+    if kind == "grain_sizes":
+        ok = isinstance(value, list) and value and all(
+            isinstance(r, list) and len(r) == 2 and all(isinstance(v, (int, float)) and not isinstance(v, bool)
+                                                        and math.isfinite(v) for v in r) for r in value)
+        if not ok or any(r[0] <= 0 or r[1] < 0 for r in value):
+            raise bad("must be a list of [diameter [m] > 0, mass fraction >= 0] rows")
+        total = sum(r[1] for r in value)
+        if abs(total - 1.0) > 1e-6:
+            raise bad(f"the mass fractions sum to {total:.6g}; they must sum to 1")
+        return [[float(r[0]), float(r[1])] for r in value]
     if kind == "vec3":
         if not (isinstance(value, list) and len(value) == 3 and all(isinstance(v, (int, float)) and
                                                                     not isinstance(v, bool) for v in value)):
@@ -145,7 +173,7 @@ def read(name_or_path, overrides=()) -> dict:
         raw = tomllib.loads(text)
     except tomllib.TOMLDecodeError as e:
         raise ValueError(f"{where}: not valid TOML ({e})") from None
-    schema = _CHANNEL_SCHEMA if "channel" in raw else _SCHEMA
+    schema = _schema_of(raw)
     raw = apply_overrides(raw, overrides, where, schema)
     for table in raw:
         if table not in schema:
@@ -180,6 +208,9 @@ def load(name_or_path, dtype=None, overrides=()):
     from ..stones import dem, library, pad_shapes, rigid
 
     s = read(name_or_path, overrides)
+    if "cloud" in s:
+        from .channel import cloud_from_spec
+        return cloud_from_spec(s, dtype)
     if "channel" in s:
         from .channel import from_spec
         return from_spec(s, dtype)
