@@ -90,3 +90,41 @@ def test_restart_from_another_scene_is_refused(tmp_path, capsys):
     err = capsys.readouterr().err
     assert rc == 2 and "snapshot from another scene: [stones] density is 2650.0 there, 2000.0 here" in err
     assert sorted(p.name for p in pathlib.Path(out).iterdir()) == before
+
+
+CLOUD = ["channel.dx=0.03", "channel.width=0.3", "channel.length=0.6", "run.t_end=0.1", "run.stats_start=0.02",
+         "run.cfl=0.2"]
+
+
+def test_cloud_run_records_statistics_and_restarts_them_bitwise(tmp_path):
+    """The cloud reach writes one statistics record per 10 steps to stats.h5; a run restarted
+    from its snapshot at step 10 ends with the same records as the uninterrupted run, and
+    ``plot`` draws the profiles."""
+    whole, part = tmp_path / "whole", tmp_path / "part"
+    kw = dict(overrides=CLOUD, every=10, float32=True, progress=False)
+    assert cli.run_scene("stone_cloud_reach", whole, steps=20, **kw)["errors"] == 0
+    cli.run_scene("stone_cloud_reach", part, steps=10, **kw)
+    cli.run_scene("stone_cloud_reach", part, steps=20, restart=True, **kw)
+    a, b = cli.read_stats(whole / "stats.h5"), cli.read_stats(part / "stats.h5")
+    assert a["t"].shape == (2,) and a["x"].shape[1] > 5          # two records of the cloud's stones
+    for k in ("t", "x", "v", "fluid", "contact", "collision", "water_u", "liquid"):
+        assert np.array_equal(a[k], b[k]), k
+    assert np.all(np.isfinite(a["contact"])) and a["bed_top"] > 0
+    pngs = cli.plot_run(whole)
+    assert [p.name for p in pngs] == ["trajectory.png", "profiles.png"]
+
+
+@pytest.mark.parametrize("args, needle", [
+    (["--set", "cloud.grain_sizes=[[0.05, 0.5], [0.1, 0.4]]"], "the mass fractions sum to 0.9; they must sum to 1"),
+    (["--set", "cloud.concentration=1.5"], "[cloud] concentration = 1.5: must be in (0, 1)"),
+    (["--set", "run.stats_start=9"], "[run] stats_start = 9.0: must be < t_end"),
+    (["--set", "cloud.mass_per_area=400"], "no free site for stone"),
+    (["--set", "stones.diameters=[0.06]"], "[stones] diameters: unknown key"),
+])
+def test_bad_cloud_input_is_one_line_and_writes_nothing(tmp_path, capsys, args, needle):
+    out = tmp_path / "out"
+    rc = cli.main(["run", "stone_cloud_reach", "--out", str(out), *sum((["--set", c] for c in CLOUD), []), *args])
+    err = capsys.readouterr().err
+    assert rc == 2
+    assert needle in err and err.count("\n") == 1 and "Traceback" not in err
+    assert not out.exists()

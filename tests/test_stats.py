@@ -92,16 +92,18 @@ def test_sample_contact_force_is_the_dem_contact_force():
     np.testing.assert_allclose(rec["x"][-1], np.asarray(final.stones.body.x), rtol=0, atol=0)
 
 
-def test_cloud_reach_holds_the_feed_mass_per_area_without_overlap():
-    from stonejax.scenes.channel import cloud_mass_per_area, cloud_reach
-    r = cloud_reach(length=0.6, width=0.3, dx=0.03, dtype=jnp.float32)    # init_state refuses any overlap
-    per_area = cloud_mass_per_area()
-    assert per_area == pytest.approx(360 / 4 / 2.65)
+def test_cloud_reach_holds_its_concentration_without_overlap():
+    from stonejax.scenes.channel import cloud_reach, feed_mass_per_area
+    r = cloud_reach(length=0.6, width=0.3, dx=0.03, concentration=0.03, dtype=jnp.float32)  # init_state refuses overlaps
+    want = 0.03 * r.depth * 2650 * 0.6 * 0.3
     m_small = 2650 * np.pi / 6 * 0.045 ** 3
-    assert abs(r.info["stone_mass"] - per_area * 0.6 * 0.3) <= m_small     # within one (smallest) stone
+    assert abs(r.info["stone_mass"] - want) <= m_small     # within one (smallest) stone
     assert r.config.stones.periodic == (True, False, False)
     assert len(set(r.info["shapes"])) == 4
+    assert feed_mass_per_area() == pytest.approx(360 / 4 / 2.65)
     with pytest.raises(ValueError, match="no free site"):
         cloud_reach(length=0.3, width=0.3, dx=0.03, mass_per_area=400.0)
+    with pytest.raises(ValueError, match="concentration = 1.5"):
+        cloud_reach(length=0.3, width=0.3, dx=0.03, concentration=1.5)
     with pytest.raises(ValueError, match="stone_speed = -1"):
-        cloud_mass_per_area(stone_speed=-1)
+        feed_mass_per_area(stone_speed=-1)

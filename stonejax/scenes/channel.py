@@ -7,7 +7,7 @@ leaves downstream comes back upstream, with contacts across the seam), with free
 walls and a free-slip lid over the air: uniform flow down a long channel, seen over a few
 metres. The one-stone scene ends its run when the stone nears the downstream end, so that
 its trajectory is one pass over the reach; ``cloud_reach`` keeps the stones circulating
-at the concentration of the paper's feed. Physics: (1)-(4) with the Smagorinsky model (3) and
+at the paper's concentration. Physics: (1)-(4) with the Smagorinsky model (3) and
 van Driest damping, the VOF free surface (6), the bed and stones as solid fraction (5), (7),
 the fluid force (10)-(11) and DEM contacts (12)-(15) with the bed, the walls and each other.
 
@@ -161,18 +161,21 @@ def channel_reach(*, length: float = 2.0, width: float = 0.3, dx: float = 0.02, 
     return Reach(config=cfg, params=params, state=state, dt=dt, depth=depth, bed_top=bed_base, info=info)
 
 
-# The paper's cloud: 360 kg fed in 4 s; its grain-size distribution (30-120 mm, its Figure 9)
-# is not given numerically: three classes of equal-volume diameter and mass fraction, an
-# ASSUMPTION of this scene; four shapes of 8-9 spheres.
+# The paper's cloud: 360 kg fed in 4 s, found at 1-2 % volume density in the flow; its
+# grain-size distribution (30-120 mm, its Figure 9) is not given numerically: three classes
+# of equal-volume diameter and mass fraction, an ASSUMPTION of this scene; four shapes of
+# 8-9 spheres.
 GRAIN_SIZES = ((0.045, 0.25), (0.075, 0.40), (0.105, 0.35))
 CLOUD_SHAPES = ("compact", "disc", "blade", "rod")
+CONCENTRATION = 0.015
 
 
-def cloud_mass_per_area(feed_mass: float = 360.0, feed_time: float = 4.0, channel_width: float = 1.0,
-                        stone_speed: float = 2.65) -> float:
-    """Stone mass per bed area [kg/m^2] in a reach that carries the paper's feed in steady
-    state: the feed rate over the channel width and the stones' mean speed (the paper
-    measured 2.65 m/s)."""
+def feed_mass_per_area(feed_mass: float = 360.0, feed_time: float = 4.0, channel_width: float = 1.0,
+                       stone_speed: float = 2.65) -> float:
+    """Stone mass per bed area [kg/m^2] of a reach through which the paper's feed rate passed
+    steadily at the stones' mean speed (2.65 m/s measured): 34 kg/m^2, 5.8 % of a 0.22 m
+    depth. The paper's feed is a 4 s pulse that spreads out as it travels, which is why it
+    reports 1-2 % (``cloud_reach`` uses its concentration); this is the steady upper bound."""
     for name, v in (("feed_mass", feed_mass), ("feed_time", feed_time), ("channel_width", channel_width),
                     ("stone_speed", stone_speed)):
         if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
@@ -230,25 +233,27 @@ def place_cloud(diameters, names, *, length: float, width: float, z_range, rho_s
     return clumps, x, q
 
 
-def cloud_reach(*, grain_sizes=GRAIN_SIZES, shapes=CLOUD_SHAPES, feed_mass: float = 360.0, feed_time: float = 4.0,
-                stone_speed: float = 2.65, mass_per_area: float | None = None, **reach) -> Reach:
-    """The paper's cloud of stones on a periodic reach (``stone_cloud_reach``): the stone mass
-    per bed area of its feed in steady state (``cloud_mass_per_area``, or ``mass_per_area``
-    [kg/m^2]) drawn from ``grain_sizes`` (rows of equal-volume diameter [m] and mass
-    fraction) and ``shapes`` with the reach's seed, placed at rest at random in the water
-    (``place_cloud``). ``reach``: the keywords of ``channel_reach``. ``info`` gains the
-    stones' diameters, shape names and total mass."""
+def cloud_reach(*, grain_sizes=GRAIN_SIZES, shapes=CLOUD_SHAPES, concentration: float = CONCENTRATION,
+                mass_per_area: float | None = None, **reach) -> Reach:
+    """The paper's cloud of stones on a periodic reach (``stone_cloud_reach``): stones of
+    ``concentration`` (the volume of stones over the volume of water, averaged over the
+    depth; the paper's 1-2 %), or ``mass_per_area`` [kg/m^2] when given, drawn from
+    ``grain_sizes`` (rows of equal-volume diameter [m] and mass fraction) and ``shapes`` with
+    the reach's seed, placed at rest at random in the water (``place_cloud``). ``reach``: the
+    keywords of ``channel_reach``. ``info`` gains the stones' diameters, shape names and total
+    mass."""
     from ..stones.feed import stones_from_distribution
 
+    if not (isinstance(concentration, (int, float)) and 0 < concentration < 1):
+        raise ValueError(f"cloud: concentration = {concentration!r}: must be in (0, 1) (stone over water volume)")
     rho_s = reach.get("rho_s", 2650.0)
     seed = reach.get("seed", 0)
-    per_area = mass_per_area or cloud_mass_per_area(feed_mass, feed_time, reach.get("channel_width", 1.0),
-                                                    stone_speed)
     drawn = {}
 
     def stones(L, W, bed_top, depth, dtype):
+        per_area = mass_per_area or concentration * depth * rho_s
         d, names = stones_from_distribution(grain_sizes, per_area * L * W, shapes=shapes, rho_s=rho_s, seed=seed)
-        drawn.update(diameters=d, names=names)
+        drawn.update(diameters=d, names=names, per_area=per_area)
         dx = reach.get("dx", 0.02)
         return place_cloud(d, names, length=L, width=W, z_range=(bed_top + 0.25 * dx, bed_top + depth),
                            rho_s=rho_s, seed=seed, gap=0.1 * dx, dtype=dtype)
@@ -257,7 +262,7 @@ def cloud_reach(*, grain_sizes=GRAIN_SIZES, shapes=CLOUD_SHAPES, feed_mass: floa
     out = channel_reach(stones=stones, **reach)
     mass = float(np.sum(np.asarray(out.params.stones.clumps.mass)))
     info = {**out.info, "diameters": drawn["diameters"].tolist(), "shapes": drawn["names"].tolist(),
-            "stone_mass": mass, "mass_per_area": per_area}
+            "stone_mass": mass, "mass_per_area": drawn["per_area"]}
     return dataclasses.replace(out, info=info)
 
 
@@ -295,8 +300,7 @@ def cloud_from_spec(spec: dict, dtype=None):
     if not r["stats_start"] < r["t_end"]:
         raise ValueError(f"[run] stats_start = {r['stats_start']}: must be < t_end = {r['t_end']} [s]")
     reach = cloud_reach(grain_sizes=[tuple(g) for g in cl["grain_sizes"]], shapes=tuple(s["shapes"]),
-                        feed_mass=cl["feed_mass"], feed_time=cl["feed_time"], stone_speed=cl["stone_speed"],
-                        mass_per_area=cl["mass_per_area"] or None, length=c["length"], width=c["width"],
+                        concentration=cl["concentration"], mass_per_area=cl["mass_per_area"] or None, length=c["length"], width=c["width"],
                         dx=c["dx"], slope=c["slope"], discharge=c["discharge"], channel_width=c["channel_width"],
                         air=c["air"], bed_radius=(b["radius_min"], b["radius_max"]), top_range=b["top_range"],
                         seed=b["seed"], rho_s=s["density"], subcells=s["subcells"], law=k["law"], E=k["E"],

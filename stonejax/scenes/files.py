@@ -55,8 +55,7 @@ _CLOUD_SCHEMA = {
     "stones": {"shapes": ("shapes", None, ["compact", "disc", "blade", "rod"]), "density": (float, "> 0", 2650.0),
                "subcells": (int, ">= 1", 2)},
     "cloud": {"grain_sizes": ("grain_sizes", None, [[0.045, 0.25], [0.075, 0.40], [0.105, 0.35]]),
-              "feed_mass": (float, "> 0", 360.0), "feed_time": (float, "> 0", 4.0),
-              "stone_speed": (float, "> 0", 2.65), "mass_per_area": (float, ">= 0", 0.0)},
+              "concentration": (float, "(0, 1)", 0.015), "mass_per_area": (float, ">= 0", 0.0)},
     "run": {"t_end": (float, "> 0", 2.0), "cfl": (float, "> 0", 0.3), "seed": (int, ">= 0", 0),
             "stats_start": (float, ">= 0", 1.0)},
 }
@@ -110,6 +109,8 @@ def _check(where, kind, rule, value):
             raise bad(f"must be {rule}")
         if rule == "(0, 1]" and not 0 < value <= 1:
             raise bad("must be in (0, 1]")
+        if rule == "(0, 1)" and not 0 < value < 1:
+            raise bad("must be in (0, 1)")
         if rule == "[0, 1)" and not 0 <= value < 1:
             raise bad("must be in [0, 1)")
         return kind(value)
