@@ -69,7 +69,8 @@ def channel_reach(*, length: float = 2.0, width: float = 0.3, dx: float = 0.02, 
     """The periodic reach (module docstring): ``length`` x ``width`` [m] of bed, water to the
     Manning depth of ``discharge`` / ``channel_width`` over it, ``air`` x depth of air above.
     One stone per entry of ``shapes`` / ``diameters`` (library names, nominal diameters [m]),
-    released at rest just above the bed at ``release_x`` [m], spread across the width. E, h
+    released at rest just above the bed at ``release_x`` [m] (one for all, or one per stone),
+    spread across the width. E, h
     and mu: the contact law ``law`` (the paper's linear spring-dashpot by default, its Table
     1 h = 0.11). ``velocity``: the speed [m/s] that sizes dt = cfl dx / velocity (default twice
     the Manning mean velocity). ``force``: the fluid force of ``coupling.Coupling``; the
@@ -116,7 +117,8 @@ def channel_reach(*, length: float = 2.0, width: float = 0.3, dx: float = 0.02, 
         n = len(shapes)
         reach = np.max(np.linalg.norm(np.asarray(clumps.centres), axis=-1) + np.asarray(clumps.radii), axis=-1)
         ys = (np.arange(n) + 0.5) * W / n
-        x0 = np.stack([np.full(n, release_x), ys, bed_base + reach + 0.25 * dx], axis=-1)
+        rx = np.broadcast_to(np.asarray(release_x, float), (n,))
+        x0 = np.stack([rx, ys, bed_base + reach + 0.25 * dx], axis=-1)
         q0 = None
     else:
         clumps, x0, q0 = stones(L, W, bed_base, depth, dtype)

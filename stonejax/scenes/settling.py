@@ -30,10 +30,11 @@ def schiller_naumann_velocity(re: float, diameter: float, ratio: float, g: float
 
 
 def settling_scene(re, *, d_over_dx=8.0, width=6.0, height=12.0, subcells=2, ratio=2.0, diameter=0.04,
-                   rho=1000.0, force="exchange", dtype=None):
+                   rho=1000.0, force="exchange", dt_scale=1.0, dtype=None):
     """(config, params, state, info) of a sphere at rest near the top of a closed box
     ``width`` x ``width`` x ``height`` diameters; ``info`` holds U_SN, nu and dt. ``force``:
-    the fluid force of ``coupling.Coupling``."""
+    the fluid force of ``coupling.Coupling``. The step is dt_scale x min(0.07 dx^2 / nu,
+    0.2 dx / U_SN): the terminal velocity depends on it (README, Known limits)."""
     from .. import coupling
     from ..config import Config
     from ..params import make_params
@@ -42,7 +43,7 @@ def settling_scene(re, *, d_over_dx=8.0, width=6.0, height=12.0, subcells=2, rat
     from ..stones import dem, rigid, shapes
 
     for name, v, low in (("re", re, 0.0), ("d_over_dx", d_over_dx, 1.0), ("width", width, 1.0),
-                         ("height", height, 3.0), ("ratio", ratio, 1.0)):
+                         ("height", height, 3.0), ("ratio", ratio, 1.0), ("dt_scale", dt_scale, 0.0)):
         if not (isinstance(v, (int, float)) and math.isfinite(v) and v > low):
             raise ValueError(f"settling_scene: {name} = {v!r}: must be a number > {low}")
     dtype = dtype or jnp.result_type(float)
@@ -51,7 +52,7 @@ def settling_scene(re, *, d_over_dx=8.0, width=6.0, height=12.0, subcells=2, rat
     nw, nh = round(width * d_over_dx), round(height * d_over_dx)
     U = schiller_naumann_velocity(re, D, ratio)
     nu = U * D / re
-    dt = min(0.07 * dx ** 2 / nu, 0.2 * dx / U)       # the wake is faster than U: CFL 0.5 needs 0.2
+    dt = dt_scale * min(0.07 * dx ** 2 / nu, 0.2 * dx / U)     # the wake is faster than U: CFL 0.5 needs 0.2
     clumps = shapes.pad_shapes([shapes.from_spheres([((0.0, 0.0, 0.0), D / 2)])], rho_s=rho * ratio, dtype=dtype)
     Lx, Lz = nw * dx, nh * dx
     dcfg = dem.DEMConfig(n_stones=1, capacity=1, lo=(0.0, 0.0, 0.0), hi=(Lx, Lx, Lz), cell=Lx / 2,
