@@ -31,14 +31,15 @@ def bouncing_stone(shape: str = "compact", *, diameter: float = 0.04, rho_s: flo
                    velocity=(0.4, 0.0, 0.0), spin=(0.0, 3.0, 0.0), slope: float = 0.05, length: float = 0.24,
                    width: float = 0.08, bed_radius: float = 0.01, seed: int = 0, water: bool = False,
                    d_over_dx: float = 4.0, dt: float | None = None, capacity: int | None = None,
-                   dtype=None) -> Bounce:
+                   force: str = "exchange", dtype=None) -> Bounce:
     """The stone released ``height`` [m] above the bed's top at the upstream end.
 
     Dry: ``dt`` is one DEM step (default a tenth of the critical step at the start's E). In
     water: ``dt`` is the fluid step (default 0.4 dx / 1 m/s), with DEM substeps for the
     stiffest contact; the box is ``length`` x ``width`` x 4 diameters, dx = diameter / d_over_dx.
     ``capacity``: sphere slots of the stone (default its sphere count; equal capacities let
-    scenes of different shapes be stacked and vmapped)."""
+    scenes of different shapes be stacked and vmapped). ``force``: the fluid force of
+    ``coupling.Coupling`` in water."""
     from ..params import gravity_for_slope
     from ..stones import bed as bedmod
     from ..stones import contact as ct
@@ -81,7 +82,7 @@ def bouncing_stone(shape: str = "compact", *, diameter: float = 0.04, rho_s: flo
     dcfg = dataclasses.replace(dcfg, hi=(n[0] * dx, n[1] * dx, n[2] * dx))
     wall = ("no_slip", "no_slip")
     cfg = Config(shape=n, boundaries=(wall, wall, wall), stones=dcfg,
-                 coupling=coupling.Coupling(subcells=2, window=coupling.window_for(clumps, dx)))
+                 coupling=coupling.Coupling(subcells=2, window=coupling.window_for(clumps, dx), force=force))
     dt = dt or 0.4 * dx / 1.0
     cfg = dataclasses.replace(cfg, stones=dataclasses.replace(cfg.stones, n_sub=dem.substeps_for(cfg.stones, dp, dt)))
     params = make_params(cfg, dx=dx, dt=dt, rho_s=rho_s, gravity=g, stones=dp, dtype=dtype)
