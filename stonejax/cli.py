@@ -108,6 +108,20 @@ def _write_stats(path, records, meta):
             f.attrs[k] = v
 
 
+def _write_feed(path, feed, clumps):
+    """One row per stone of a fed run: id, diameter [m], mass [kg], fed_at, retired_at [s]
+    (empty while not yet)."""
+    import numpy as np
+
+    from .io.hdf5 import atomic_path
+    d, m = np.asarray(clumps.diameter, float), np.asarray(clumps.mass, float)
+    fmt = lambda v: "" if np.isnan(v) else f"{v:.6g}"
+    lines = ["stone,diameter_m,mass_kg,fed_at_s,retired_at_s"]
+    lines += [f"{k},{d[k]:.6g},{m[k]:.6g},{fmt(feed.fed_at[k])},{fmt(feed.retired_at[k])}" for k in range(d.size)]
+    with atomic_path(path) as tmp:
+        tmp.write_text("\n".join(lines) + "\n")
+
+
 def read_stats(path, t_max=float("inf")) -> dict:
     """A cloud run's statistics record (``stats.h5``) up to ``t_max`` [s], as ``stats.sample``
     returns it, with the run's ``bed_top`` and ``stats_start``."""
@@ -152,6 +166,7 @@ def run_scene(scene, out, *, overrides=(), steps=None, t_end=None, every=None, r
     if not float32:
         jax.config.update("jax_enable_x64", True)
     import jax.numpy as jnp
+    import numpy as np
 
     from .errors import SimulationError
     from .io import Output, read_snapshot
@@ -182,6 +197,10 @@ def run_scene(scene, out, *, overrides=(), steps=None, t_end=None, every=None, r
     output = Output(out, every=every, attrs=attrs, dx=float(params.dx))
     traj = out / TRAJECTORY
     rows = []
+    feed = run.get("feed")
+    if feed is not None and restart is not None:
+        raise ValueError("--restart: a fed channel cannot restart yet (the feed's record of which stones are in "
+                         "play lives on the host, not in the snapshot); run it whole")
     if restart is not None:
         snap = output.latest() if restart is True else pathlib.Path(restart)
         if snap is None:
@@ -193,6 +212,14 @@ def run_scene(scene, out, *, overrides=(), steps=None, t_end=None, every=None, r
         rows = _trajectory_rows(state)
         output.maybe_write(state)
     step = make_step(cfg)
+    if feed is not None:
+        import dataclasses
+
+        def fed(params, state):
+            dp, ds = feed.apply(cfg.stones, params.stones, state.stones, float(state.t))
+            return dataclasses.replace(params, stones=dp), dataclasses.replace(state, stones=ds)
+
+        params, state = fed(params, state)
     bar = _Progress(total, dt, int(state.step)) if progress else None
     record = math.gcd(every, RECORD_EVERY)          # steps per compiled chunk: a record each
     stop_x = run.get("stop_x")
@@ -220,6 +247,8 @@ def run_scene(scene, out, *, overrides=(), steps=None, t_end=None, every=None, r
         except SimulationError as e:
             error = str(e)
             break
+        if feed is not None:
+            params, state = fed(params, state)
         if records and int(state.step) % every == 0:
             _write_stats(out / STATS, records, meta)
         rows += _trajectory_rows(state)
@@ -241,6 +270,14 @@ def run_scene(scene, out, *, overrides=(), steps=None, t_end=None, every=None, r
     summary = {"scene": attrs["scene_name"], "steps": int(state.step), "t": float(state.t), "dt": dt, "stopped": stopped,
                "wall_s": wall, "errors": int(state.errors), "error": error, "platform": attrs["platform"],
                "dtype": attrs["dtype"], "cells": list(cfg.shape)}
+    if feed is not None:
+        _write_feed(out / "feed.csv", feed, params.stones.clumps)
+        m = np.asarray(params.stones.clumps.mass, float)
+        fed_ = ~np.isnan(feed.fed_at)
+        summary["feed"] = {"stones": int(m.size), "fed": int(fed_.sum()), "fed_mass": float(m[fed_].sum()),
+                           "retired": int((~np.isnan(feed.retired_at)).sum()), "delayed": int(feed.delayed),
+                           "last_retired_at": (float(np.nanmax(feed.retired_at))
+                                               if np.any(~np.isnan(feed.retired_at)) else None)}
     from .io.hdf5 import atomic_path
     with atomic_path(out / "run.json") as tmp:
         tmp.write_text(json.dumps(summary, indent=1) + "\n")

@@ -128,3 +128,24 @@ def test_bad_cloud_input_is_one_line_and_writes_nothing(tmp_path, capsys, args, 
     assert rc == 2
     assert needle in err and err.count("\n") == 1 and "Traceback" not in err
     assert not out.exists()
+
+
+FED = ["channel.length=1.5", "channel.dx=0.03", "channel.width=0.3", "feed.mass=3.0", "feed.time=0.3",
+       "feed.x_max=0.6", "run.t_end=0.4"]
+
+
+def test_fed_channel_feeds_its_mass_and_reports_it(tmp_path, capsys):
+    """The whole channel with its feed, reduced: water in at x = 0, out downstream, 3 kg of
+    stones fed in 0.3 s at the upstream section; after 0.4 s the fed mass equals 3 kg within
+    one stone, every stone was fed no earlier than its turn, and feed.csv says when."""
+    out = tmp_path / "fed"
+    summary = cli.run_scene("stone_cloud", out, overrides=FED, float32=True, progress=False)
+    assert summary["errors"] == 0
+    rows = np.atleast_2d(np.genfromtxt(out / "feed.csv", delimiter=",", skip_header=1))    # empty: not yet
+    mass, fed_at = rows[:, 2], rows[:, 3]
+    assert summary["feed"]["fed"] == len(rows) and np.all(np.isfinite(fed_at))
+    assert abs(summary["feed"]["fed_mass"] - 3.0) <= mass.max()
+    due = (np.cumsum(mass) - mass) / (3.0 / 0.3)                # the schedule: the mass before it at the rate
+    assert np.all(fed_at >= due - 1e-9)
+    assert cli.main(["run", "stone_cloud", "--out", str(out), "--restart", *sum((["--set", c] for c in FED), [])]) == 2
+    assert "a fed channel cannot restart" in capsys.readouterr().err

@@ -65,7 +65,7 @@ def channel_reach(*, length: float = 2.0, width: float = 0.3, dx: float = 0.02, 
                   rho_s: float = 2650.0, release_x: float = 0.3, E: float = 5e7, h: float = 0.11,
                   mu: float = 0.5, law: str = "linear", subcells: int = 2, cfl: float = 0.3,
                   velocity: float | None = None, force: str = "volume", seed: int = 0, stones=None,
-                  capacities=(16, 12, 16), dtype=None) -> Reach:
+                  capacities=(16, 12, 16), open_ends: bool = False, dtype=None) -> Reach:
     """The periodic reach (module docstring): ``length`` x ``width`` [m] of bed, water to the
     Manning depth of ``discharge`` / ``channel_width`` over it, ``air`` x depth of air above.
     One stone per entry of ``shapes`` / ``diameters`` (library names, nominal diameters [m]),
@@ -76,11 +76,15 @@ def channel_reach(*, length: float = 2.0, width: float = 0.3, dx: float = 0.02, 
     the Manning mean velocity). ``force``: the fluid force of ``coupling.Coupling``; the
     volume integral (10)-(11) by default, since with the exchange force the stones hover over
     the bed on an excess squeeze (README, the paper's channel). ``stones``: a callable
-    ``(length, width, bed_top, depth, dtype) -> (clumps, x, q)`` placing other stones, at
+    ``(length, width, bed_top, depth, dtype) -> (clumps, x, q[, clumps_unmasked])`` placing other stones, at
     rest (``cloud_reach``); ``shapes``, ``diameters`` and ``release_x`` are then unused.
     ``capacities``: the DEM's list capacities (partners per sphere, bed partners per sphere,
     spheres per cell; ``dem.DEMConfig``), which a run cannot grow: a cloud that packs on the
-    bed needs more than one stone."""
+    bed needs more than one stone. ``open_ends``: instead of a periodic reach, a channel fed
+    through its upstream face x = 0 (the 1/7-power profile carrying q over the Manning depth,
+    water below the surface and air above) and open at its downstream face (the pressure held
+    at its initial, hydrostatic value: the outflow of ``boundaries``); the stones meet a wall
+    at x = 0 and leave downstream (``stone_cloud``, with ``stones.feed``)."""
     from .. import coupling
     from ..config import Config
     from ..params import gravity_for_slope, make_params
@@ -121,14 +125,15 @@ def channel_reach(*, length: float = 2.0, width: float = 0.3, dx: float = 0.02, 
         x0 = np.stack([rx, ys, bed_base + reach + 0.25 * dx], axis=-1)
         q0 = None
     else:
-        clumps, x0, q0 = stones(L, W, bed_base, depth, dtype)
+        placed = stones(L, W, bed_base, depth, dtype)
+        clumps, x0, q0 = placed[:3]
         n = clumps.radii.shape[0]
     r_max = float(np.max(np.asarray(clumps.radii)))
     dcfg = dem.DEMConfig(n_stones=n, capacity=clumps.capacity, lo=(0.0, 0.0, 0.0), hi=(L, W, H),
                          cell=1.01 * (max(2 * r_max, r_max + r_hi) + 0.1 * dx), skin=0.1 * dx, law=law,
                          max_neighbors=capacities[0] if n > 1 else 0, bed_neighbors=capacities[1],
                          cell_capacity=capacities[2],
-                         impact_speed=2 * u_mean, periodic=(True, False, False))
+                         impact_speed=2 * u_mean, periodic=(not open_ends, False, False))
     table = neighbors.bed_table(dcfg.grid, jnp.asarray(bed.centres, dtype), jnp.asarray(bed.radii, dtype))
     g = gravity_for_slope(slope)
     dp = dem.DEMParams(contact=ct.contact_params(E=E, h=h, mu=mu, dtype=dtype), clumps=clumps,
@@ -136,23 +141,35 @@ def channel_reach(*, length: float = 2.0, width: float = 0.3, dx: float = 0.02, 
     body = rigid.init_body(x0, q=q0, dtype=dtype)
     dcfg = dem.fit_config(dcfg, dp, body)
     side = ("free_slip", "free_slip")
-    cfg = Config(shape=(nx, ny, nz), boundaries=(("periodic", "periodic"), side, ("no_slip", "free_slip")),
+    along = ("inflow", "outflow") if open_ends else ("periodic", "periodic")
+    cfg = Config(shape=(nx, ny, nz), boundaries=(along, side, ("no_slip", "free_slip")),
                  free_surface=True, les=True, van_driest=True, stones=dcfg,
                  coupling=coupling.Coupling(subcells=subcells, window=coupling.window_for(clumps, dx), force=force))
     dt = cfl * dx / (velocity or 2.0 * u_mean)
-    cfg = dataclasses.replace(cfg, stones=dataclasses.replace(cfg.stones, n_sub=dem.substeps_for(cfg.stones, dp, dt)))
-    params = make_params(cfg, dx=dx, dt=dt, rho=1000.0, mu=1e-3, rho_g=1.2, mu_g=1.8e-5, rho_s=rho_s, gravity=g,
-                         pressure_gradient=(1.2 * g[0], 0.0, 0.0), stones=dp, dtype=dtype)
+    # the substeps for every stone in play at once (fed stones start masked out: ``stones``
+    # then returns the unmasked clumps fourth)
+    dp_all = dp if stones is None or len(placed) < 4 else dataclasses.replace(dp, clumps=placed[3])
+    cfg = dataclasses.replace(cfg, stones=dataclasses.replace(cfg.stones, n_sub=dem.substeps_for(cfg.stones, dp_all, dt)))
     zc = (np.arange(nz) + 0.5) * dx
     surface = bed_base + depth
+    wet = np.clip((surface - (zc - dx / 2)) / dx, 0.0, 1.0)
+    inlet = {"inflow": {"x-": 0.0}, "inflow_fraction": {"x-": np.broadcast_to(wet, (ny, nz))}} if open_ends else {}
+    params = make_params(cfg, dx=dx, dt=dt, rho=1000.0, mu=1e-3, rho_g=1.2, mu_g=1.8e-5, rho_s=rho_s, gravity=g,
+                         pressure_gradient=(1.2 * g[0], 0.0, 0.0), stones=dp, dtype=dtype, **inlet)
     f0 = np.broadcast_to(np.clip((surface - (zc - dx / 2)) / dx, 0.0, 1.0), cfg.shape)
     # a 1/7-power profile over the water from the lowest bed top, zero in the bed's solid
     # (x faces: the mean of the two cells' bed fraction) and in the air, scaled to carry q
     zeta = np.clip((zc - bed_base + top_range) / depth, 0.0, 1.0)
     prof = np.where(zc < surface, zeta ** (1 / 7), 0.0)
     a_bed = np.asarray(params.bed_fraction, float)
-    u0 = prof[None, None, :] * (1.0 - 0.5 * (a_bed + np.roll(a_bed, 1, axis=0)))
-    u0 = u0 * q / (np.sum(u0 * f0, axis=2).mean() * dx)
+    if open_ends:                      # x faces 0..nx: the boundary faces take their one cell
+        padded = np.concatenate([a_bed[:1], a_bed, a_bed[-1:]])
+        u0 = prof[None, None, :] * (1.0 - 0.5 * (padded[1:] + padded[:-1]))
+        u0 = u0 * q / (np.sum(u0[1:] * f0, axis=2).mean() * dx)
+        params = dataclasses.replace(params, inflow={"x-": jnp.asarray(u0[0], params.dx.dtype)})
+    else:
+        u0 = prof[None, None, :] * (1.0 - 0.5 * (a_bed + np.roll(a_bed, 1, axis=0)))
+        u0 = u0 * q / (np.sum(u0 * f0, axis=2).mean() * dx)
     rho_col = np.where(zc < surface, 1000.0, 1.2)
     p_col = np.cumsum((rho_col * -g[2] * dx)[::-1])[::-1] - 0.5 * rho_col * -g[2] * dx
     ds = dem.init_state(cfg.stones, dp, body)
@@ -291,6 +308,46 @@ def from_spec(spec: dict, dtype=None):
     return reach.config, reach.params, reach.state, run
 
 
+def fed_channel(*, feed_mass: float = 360.0, feed_time: float = 4.0, feed_start: float = 0.0,
+                grain_sizes=GRAIN_SIZES, shapes=CLOUD_SHAPES, feed_x=(0.1, 1.0), outlet_margin: float = 0.3,
+                **reach):
+    """The paper's channel with its feed (``stone_cloud``): water enters at x = 0 and leaves
+    at the downstream end (``channel_reach(open_ends=True)``); ``feed_mass`` [kg] of stones
+    drawn from ``grain_sizes`` and ``shapes`` enter in ``feed_time`` [s] from ``feed_start``
+    at the upstream section, each at a random pose of the insertion region (x in ``feed_x``
+    [m], across the width, in the water) moving at the water's mean velocity, where nothing
+    is in the way (``stones.feed``); stones retire ``outlet_margin`` [m] before the end.
+    Returns (reach, feed); every stone starts masked out, and ``feed.apply`` between chunks
+    of steps puts them in play (``stonejax run`` does)."""
+    from ..stones.feed import feed_schedule, stones_from_distribution
+
+    rho_s = reach.get("rho_s", 2650.0)
+    seed = reach.get("seed", 0)
+    for name, v in (("feed_mass", feed_mass), ("feed_time", feed_time), ("outlet_margin", outlet_margin)):
+        if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
+            raise ValueError(f"fed_channel: {name} = {v!r}: must be a number > 0")
+    made = {}
+
+    def stones(L, W, bed_top, depth, dtype):
+        if not 0 <= feed_x[0] < feed_x[1] < L - outlet_margin:
+            raise ValueError(f"fed_channel: feed_x = {list(feed_x)}: must be an interval in [0, {L - outlet_margin:.3g}) m "
+                             f"(upstream of the outlet)")
+        d, names = stones_from_distribution(grain_sizes, feed_mass, shapes=shapes, rho_s=rho_s, seed=seed)
+        u_mean = reach.get("discharge", 0.5) / reach.get("channel_width", 1.0) / depth
+        dx = reach.get("dx", 0.02)
+        region = ((feed_x[0], feed_x[1]), (0.25 * W, 0.75 * W), (bed_top + 0.1 * depth, bed_top + 0.7 * depth))
+        clumps, feed = feed_schedule(d, names, rate=feed_mass / feed_time, region=region, velocity=(u_mean, 0.0, 0.0),
+                                     t0=feed_start, outlet_x=L - outlet_margin, rho_s=rho_s, seed=seed, dtype=dtype)
+        made.update(feed=feed, diameters=d, names=names, dx=dx)
+        return feed.hidden(clumps), feed.x, feed.q, clumps
+
+    out = channel_reach(stones=stones, open_ends=True, **{"capacities": (16, 12, 24), **reach})
+    feed = made["feed"]
+    info = {**out.info, "diameters": made["diameters"].tolist(), "shapes": made["names"].tolist(),
+            "feed_mass": float(np.sum(np.asarray(feed.masks.any(axis=1)) * np.asarray(out.params.stones.clumps.mass)))}
+    return dataclasses.replace(out, info=info), feed
+
+
 def cloud_from_spec(spec: dict, dtype=None):
     """(config, params, state, run) of a checked cloud scene file (``scenes.files.read``):
     ``run`` holds dt [s], steps (to ``[run] t_end``), no stop_x (the stones circulate), and
@@ -309,4 +366,28 @@ def cloud_from_spec(spec: dict, dtype=None):
                         h=k["h"], mu=k["mu"], cfl=r["cfl"], dtype=dtype)
     run = {"dt": reach.dt, "steps": math.ceil(r["t_end"] / reach.dt - 1e-9), "stop_x": None,
            "stats": {"start": r["stats_start"], "bed_top": reach.bed_top}}
+    return reach.config, reach.params, reach.state, run
+
+
+def fed_from_spec(spec: dict, dtype=None):
+    """(config, params, state, run) of a checked fed-channel scene file (``stone_cloud``):
+    ``run`` holds dt [s], steps (to ``[run] t_end``) and ``feed``, the ``stones.feed.Feed``
+    that ``stonejax run`` applies between chunks of steps."""
+    c, b, s, k, fd, r = (spec[t] for t in ("channel", "bed", "stones", "contact", "feed", "run"))
+    if not b["radius_min"] <= b["radius_max"]:
+        raise ValueError(f"[bed] radius_min = {b['radius_min']}: must be <= radius_max = {b['radius_max']}")
+    if not fd["x_min"] < fd["x_max"]:
+        raise ValueError(f"[feed] x_min = {fd['x_min']}: must be < x_max = {fd['x_max']} [m]")
+    if not fd["x_max"] < c["length"] - fd["outlet_margin"]:
+        raise ValueError(f"[feed] x_max = {fd['x_max']}: must be < [channel] length - outlet_margin = "
+                         f"{c['length'] - fd['outlet_margin']:g} m")
+    reach, feed = fed_channel(feed_mass=fd["mass"], feed_time=fd["time"], feed_start=fd["start"],
+                              grain_sizes=[tuple(g) for g in fd["grain_sizes"]], shapes=tuple(s["shapes"]),
+                              feed_x=(fd["x_min"], fd["x_max"]), outlet_margin=fd["outlet_margin"],
+                              length=c["length"], width=c["width"], dx=c["dx"], slope=c["slope"],
+                              discharge=c["discharge"], channel_width=c["channel_width"], air=c["air"],
+                              bed_radius=(b["radius_min"], b["radius_max"]), top_range=b["top_range"],
+                              seed=b["seed"], rho_s=s["density"], subcells=s["subcells"], law=k["law"], E=k["E"],
+                              h=k["h"], mu=k["mu"], cfl=r["cfl"], dtype=dtype)
+    run = {"dt": reach.dt, "steps": math.ceil(r["t_end"] / reach.dt - 1e-9), "stop_x": None, "feed": feed}
     return reach.config, reach.params, reach.state, run

@@ -60,8 +60,19 @@ _CLOUD_SCHEMA = {
             "stats_start": (float, ">= 0", 1.0)},
 }
 
+# the whole channel fed with stones (``channel.fed_channel``): a file with a [feed] table
+_FEED_SCHEMA = {
+    **{k: v for k, v in _CLOUD_SCHEMA.items() if k not in ("cloud", "run")},
+    "feed": {"grain_sizes": _CLOUD_SCHEMA["cloud"]["grain_sizes"], "mass": (float, "> 0", 360.0),
+             "time": (float, "> 0", 4.0), "start": (float, ">= 0", 0.0), "x_min": (float, ">= 0", 0.1),
+             "x_max": (float, "> 0", 1.0), "outlet_margin": (float, "> 0", 0.3)},
+    "run": {"t_end": (float, "> 0", 10.0), "cfl": (float, "> 0", 0.3), "seed": (int, ">= 0", 0)},
+}
+
 
 def _schema_of(raw: dict) -> dict:
+    if "feed" in raw:
+        return _FEED_SCHEMA
     if "cloud" in raw:
         return _CLOUD_SCHEMA
     return _CHANNEL_SCHEMA if "channel" in raw else _SCHEMA
@@ -209,6 +220,9 @@ def load(name_or_path, dtype=None, overrides=()):
     from ..stones import dem, library, pad_shapes, rigid
 
     s = read(name_or_path, overrides)
+    if "feed" in s:
+        from .channel import fed_from_spec
+        return fed_from_spec(s, dtype)
     if "cloud" in s:
         from .channel import cloud_from_spec
         return cloud_from_spec(s, dtype)

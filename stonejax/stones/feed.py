@@ -173,11 +173,13 @@ class Feed:
 
 
 def feed_schedule(diameters, names, *, rate: float, region, velocity=(0.0, 0.0, 0.0), t0: float = 0.0,
-                  outlet_x: float | None = None, rho_s: float = 2650.0, seed: int = 0, capacity: int | None = None):
+                  outlet_x: float | None = None, rho_s: float = 2650.0, seed: int = 0, capacity: int | None = None,
+                  dtype=None):
     """(clumps, Feed): the stones of ``diameters`` / ``names`` padded to one sphere capacity,
     fed at ``rate`` [kg/s] from ``t0`` [s] (stone k when the mass before it has been fed), each
     at a random point of ``region`` ((x0, x1), (y0, y1), (z0, z1)) [m] with a random
-    orientation and ``velocity`` [m/s]; retired past ``outlet_x`` [m] (None: never)."""
+    orientation and ``velocity`` [m/s]; retired past ``outlet_x`` [m] (None: never); the
+    clumps' arrays in ``dtype``."""
     if not rate > 0:
         raise ValueError(f"rate = {rate!r}: must be > 0 [kg/s]")
     region = np.asarray(region, float)
@@ -190,7 +192,7 @@ def feed_schedule(diameters, names, *, rate: float, region, velocity=(0.0, 0.0, 
         if key not in lib_cache:
             lib_cache[key] = library(key)
         shapes.append(lib_cache[key][str(s)])
-    clumps = pad_shapes(shapes, capacity, rho_s=rho_s)
+    clumps = pad_shapes(shapes, capacity, rho_s=rho_s, dtype=dtype)
     mass = np.asarray(clumps.mass, float)
     times = t0 + (np.cumsum(mass) - mass) / rate
     rng = np.random.default_rng(seed)
