@@ -30,12 +30,13 @@ def _config(clumps, n, box=0.4, k=24, cells=16, **kw):
                          cell=2 * r_max + 0.004, skin=0.004, max_neighbors=k, cell_capacity=cells, **kw)
 
 
-def _all_pairs(law, mat, sp):
-    """Brute-force sum over every pair of spheres of different stones (no list)."""
+def _all_pairs(law, mat, sp, period=(None, None, None)):
+    """Brute-force sum over every pair of spheres of different stones (no list), each pair at
+    its nearest image along the axes of ``period``."""
     n = sp.x.shape[0]
 
     def row(i):
-        d = sp.x - sp.x[i]
+        d = neighbors.minimum_image(sp.x - sp.x[i], period)
         d2 = jnp.sum(d * d, -1)
         good = sp.valid & sp.valid[i] & (sp.stone != sp.stone[i]) & (d2 > 0)
         dist = jnp.sqrt(jnp.where(good, d2, 1.0))
@@ -201,24 +202,7 @@ def test_periodic_forces_equal_minimum_image_all_pairs():
     cfg, p, body = _periodic_case()
     box = cfg.hi[0]
     sp = dem.spheres_of(body, p.clumps)
-    n = sp.x.shape[0]
-    mat = ct.stone_material(p.contact)
-
-    def row(i):
-        d = neighbors.minimum_image(sp.x - sp.x[i], (box, box, None))
-        d2 = jnp.sum(d * d, -1)
-        good = sp.valid & sp.valid[i] & (sp.stone != sp.stone[i]) & (d2 > 0)
-        dist = jnp.sqrt(jnp.where(good, d2, 1.0))
-        nrm = d / dist[:, None]
-        delta = sp.r[i] + sp.r - dist
-        a_i, a_j = sp.r[i] - 0.5 * delta, sp.r - 0.5 * delta
-        vi = sp.v[i] + jnp.cross(sp.w[i], a_i[:, None] * nrm)
-        vj = sp.v + jnp.cross(sp.w, -a_j[:, None] * nrm)
-        f, _ = ct.pair_force(cfg.law, mat, delta, nrm, vi - vj, jnp.zeros((n, 3)), sp.r[i] * sp.r / (sp.r[i] + sp.r),
-                             sp.m[i] * sp.m / (sp.m[i] + sp.m), 0.0, good & (delta > 0))
-        return jnp.sum(f, 0)
-
-    f_ref = jax.lax.map(row, jnp.arange(n))
+    f_ref, _ = jax.jit(_all_pairs, static_argnums=(0, 3))(cfg.law, ct.stone_material(p.contact), sp, (box, box, None))
     st = dem.init_state(cfg, p, body, check_overlap=False)
     f, _, _ = jax.jit(dem.sphere_forces, static_argnums=0)(cfg, p, sp, st.nbr, 0.0)
     scale = float(jnp.max(jnp.linalg.norm(f_ref, axis=1)))

@@ -9,8 +9,12 @@ from stonejax.step import make_step
 
 
 def test_builtin_scenes_are_listed_and_load():
-    assert files.builtin() == ["held_stone", "one_stone", "settling_sphere", "shear_sphere"]
+    assert files.builtin() == ["held_stone", "one_stone", "settling_sphere", "shear_sphere", "stone_cloud",
+                               "stone_cloud_reach"]
     for name in files.builtin():
+        if name.startswith("stone_cloud"):       # GPU-sized; tests/test_cli.py runs them reduced
+            assert files.read(name)["channel"]["dx"] == 0.01
+            continue
         cfg, params, state, run = files.load(name)
         assert cfg.stones is not None and state.stones is not None
         assert run["steps"] > 0 and float(params.dt) == run["dt"]
