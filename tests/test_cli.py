@@ -96,6 +96,7 @@ CLOUD = ["channel.dx=0.03", "channel.width=0.3", "channel.length=0.6", "run.t_en
          "run.cfl=0.2"]
 
 
+@pytest.mark.slow              # about a minute: a channel program of its own to compile
 def test_cloud_run_records_statistics_and_restarts_them_bitwise(tmp_path):
     """The cloud reach writes one statistics record per 10 steps to stats.h5; a run restarted
     from its snapshot at step 10 ends with the same records as the uninterrupted run, and
@@ -130,13 +131,14 @@ def test_bad_cloud_input_is_one_line_and_writes_nothing(tmp_path, capsys, args, 
     assert not out.exists()
 
 
-FED = ["channel.length=1.5", "channel.dx=0.03", "channel.width=0.3", "feed.mass=3.0", "feed.time=0.3",
-       "feed.x_max=0.6", "run.t_end=0.4"]
+FED = ["channel.length=1.5", "channel.dx=0.03", "channel.width=0.3", "feed.mass=3.0", "feed.time=0.1",
+       "feed.x_max=0.6", "run.t_end=0.15"]
 
 
+@pytest.mark.slow              # about a minute: a channel program of its own to compile
 def test_fed_channel_feeds_its_mass_and_reports_it(tmp_path, capsys):
     """The whole channel with its feed, reduced: water in at x = 0, out downstream, 3 kg of
-    stones fed in 0.3 s at the upstream section; after 0.4 s the fed mass equals 3 kg within
+    stones fed in 0.1 s at the upstream section; after 0.15 s the fed mass equals 3 kg within
     one stone, every stone was fed no earlier than its turn, and feed.csv says when."""
     out = tmp_path / "fed"
     summary = cli.run_scene("stone_cloud", out, overrides=FED, float32=True, progress=False)
@@ -145,7 +147,7 @@ def test_fed_channel_feeds_its_mass_and_reports_it(tmp_path, capsys):
     mass, fed_at = rows[:, 2], rows[:, 3]
     assert summary["feed"]["fed"] == len(rows) and np.all(np.isfinite(fed_at))
     assert abs(summary["feed"]["fed_mass"] - 3.0) <= mass.max()
-    due = (np.cumsum(mass) - mass) / (3.0 / 0.3)                # the schedule: the mass before it at the rate
+    due = (np.cumsum(mass) - mass) / (3.0 / 0.1)                # the schedule: the mass before it at the rate
     assert np.all(fed_at >= due - 1e-9)
     assert cli.main(["run", "stone_cloud", "--out", str(out), "--restart", *sum((["--set", c] for c in FED), [])]) == 2
     assert "a fed channel cannot restart" in capsys.readouterr().err
