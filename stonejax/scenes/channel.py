@@ -7,7 +7,9 @@ leaves downstream comes back upstream, with contacts across the seam), with free
 walls and a free-slip lid over the air: uniform flow down a long channel, seen over a few
 metres. The one-stone scene ends its run when the stone nears the downstream end, so that
 its trajectory is one pass over the reach; ``cloud_reach`` keeps the stones circulating
-at the paper's concentration. Physics: (1)-(4) with the Smagorinsky model (3) and
+at the paper's concentration; ``fed_channel`` is the whole channel instead, fed with water
+through its upstream face and with stones at its upstream section, open downstream.
+Physics: (1)-(4) with the Smagorinsky model (3) and
 van Driest damping, the VOF free surface (6), the bed and stones as solid fraction (5), (7),
 the fluid force (10)-(11) and DEM contacts (12)-(15) with the bed, the walls and each other.
 
