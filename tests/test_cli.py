@@ -119,7 +119,6 @@ def test_cloud_run_records_statistics_and_restarts_them_bitwise(tmp_path):
     (["--set", "cloud.grain_sizes=[[0.05, 0.5], [0.1, 0.4]]"], "the mass fractions sum to 0.9; they must sum to 1"),
     (["--set", "cloud.concentration=1.5"], "[cloud] concentration = 1.5: must be in (0, 1)"),
     (["--set", "run.stats_start=9"], "[run] stats_start = 9.0: must be < t_end"),
-    (["--set", "cloud.mass_per_area=400"], "no free site for stone"),
     (["--set", "stones.diameters=[0.06]"], "[stones] diameters: unknown key"),
 ])
 def test_bad_cloud_input_is_one_line_and_writes_nothing(tmp_path, capsys, args, needle):

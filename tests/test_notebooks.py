@@ -1,5 +1,6 @@
 """The notebooks run top to bottom on small settings (STONEJAX_NOTEBOOK_QUICK=1) through
-nbclient, in a scratch folder; a cell that raises fails the test."""
+nbclient, in a scratch folder; a cell that raises fails the test. (The other two notebooks
+are in test_notebooks_channel.py, so that parallel workers share the load.)"""
 import os
 import pathlib
 import shutil
@@ -12,8 +13,7 @@ nbclient = pytest.importorskip("nbclient", reason="nbclient is not installed (pi
 NOTEBOOKS = pathlib.Path(__file__).resolve().parents[1] / "notebooks"
 
 
-@pytest.mark.parametrize("name", ["calibrate_dem", "paper_figures", "shape_sweep", "stone_shapes"])
-def test_notebook_runs(name, tmp_path, monkeypatch):
+def run_notebook(name, tmp_path, monkeypatch):
     src = NOTEBOOKS / f"{name}.ipynb"
     shutil.copy(src, tmp_path / src.name)
     monkeypatch.setenv("STONEJAX_NOTEBOOK_QUICK", "1")
@@ -24,3 +24,8 @@ def test_notebook_runs(name, tmp_path, monkeypatch):
     outputs = [o for c in nb.cells if c.cell_type == "code" for o in c.get("outputs", [])]
     assert not [o for o in outputs if o.get("output_type") == "error"]
     assert list(tmp_path.glob("*.png")), "the notebook saves its figure"
+
+
+@pytest.mark.parametrize("name", ["calibrate_dem", "stone_shapes"])
+def test_notebook_runs(name, tmp_path, monkeypatch):
+    run_notebook(name, tmp_path, monkeypatch)
