@@ -105,3 +105,17 @@ def test_a_stone_out_of_play_is_invisible_to_the_water():
     V = float(clumps.volume[1])
     assert float(jnp.sum(a_one)) * dx ** 3 == pytest.approx(V, rel=1e-12)
     assert float(jnp.sum(a_both)) * dx ** 3 == pytest.approx(V + float(clumps.volume[0]), rel=1e-12)
+
+
+def test_host_sphere_positions_equal_the_rigid_body_rotation():
+    """The feed's numpy sphere positions (its overlap checks) equal ``rigid.quat_rotate``."""
+    import jax.numpy as jnp
+
+    from stonejax.stones.feed import _sphere_positions
+    from stonejax.stones.rigid import quat_rotate
+    rng = np.random.default_rng(0)
+    q = rng.normal(size=(5, 4))
+    q /= np.linalg.norm(q, axis=1, keepdims=True)
+    c, x = rng.normal(size=(5, 9, 3)), rng.normal(size=(5, 3))
+    ref = np.asarray(quat_rotate(jnp.asarray(np.broadcast_to(q[:, None], (5, 9, 4))), jnp.asarray(c))) + x[:, None]
+    np.testing.assert_allclose(_sphere_positions(q, x, c), ref, rtol=0, atol=1e-14)

@@ -116,19 +116,21 @@ class Feed:
                 self.retired_at[out] = t
                 changed = True
         due = np.nonzero(np.isnan(self.fed_at) & (self.times <= t))[0]
+        others = _sphere_positions(q, x, np.asarray(c.centres)) if due.size else None   # updated as stones enter
         for k in due:
-            free = self._site_free(config, params, mask, x, q, k)
+            free = self._site_free(config, params, mask, others, k)
             for _ in range(self.attempts if self.region is not None else 0):
                 if free:
                     break
                 lo, hi = self.region[:, 0], self.region[:, 1]          # another site of the region
                 self.x[k] = lo + self._rng.random(3) * (hi - lo)
-                free = self._site_free(config, params, mask, x, q, k)
+                free = self._site_free(config, params, mask, others, k)
             if not free:
                 self.delayed += 1
                 continue
             mask[k] = self.masks[k]
             x[k], v[k], q[k], w[k] = self.x[k], self.v[k], self.q[k], 0.0
+            others[k] = _sphere_positions(q[k:k + 1], x[k:k + 1], np.asarray(c.centres)[k:k + 1])[0]
             self.fed_at[k] = t
             changed = True
         # stones not in play wait, at rest, at their insertion pose (invisible there)
@@ -145,16 +147,14 @@ class Feed:
         params = dataclasses.replace(params, clumps=dataclasses.replace(c, mask=jnp.asarray(mask)))
         return params, dataclasses.replace(state, body=body, nbr=nbr)
 
-    def _site_free(self, config, params, mask, x, q, k) -> bool:
+    def _site_free(self, config, params, mask, others, k) -> bool:
+        """Whether stone k at its insertion pose clears every sphere in play (``others``
+        (B, S, 3), the stones' sphere positions), the bed and the walls."""
         from .dem import _folded
-        from .rigid import quat_rotate
         c = params.clumps
         centres, radii = np.asarray(c.centres), np.asarray(c.radii)
-        rot = lambda qs, cs: np.asarray(quat_rotate(jnp.asarray(np.broadcast_to(qs, cs.shape[:-1] + (4,))),
-                                                   jnp.asarray(cs)))
-        mine = rot(self.q[k], centres[k]) + self.x[k]
+        mine = _sphere_positions(self.q[k:k + 1], self.x[k:k + 1], centres[k:k + 1])[0]
         mine, rk = mine[self.masks[k]], radii[k][self.masks[k]]
-        others = rot(q[:, None], centres) + x[:, None]
         sel = mask.copy()
         sel[k] = False
         if sel.any():
@@ -170,6 +170,16 @@ class Feed:
             if np.any(mine @ np.asarray(wall.normal) - wall.offset < rk):
                 return False
         return True
+
+
+def _sphere_positions(q, x, centres):
+    """(B, S, 3) world positions of the spheres of stones at poses (q (B, 4), x (B, 3)), their
+    centres (B, S, 3) in the body frame (host, numpy: q = (w, x, y, z) rotates r to
+    r + 2 w (u x r) + 2 u x (u x r))."""
+    q = np.asarray(q, float)
+    w, u = q[:, None, :1], np.broadcast_to(q[:, None, 1:], centres.shape)
+    t = 2.0 * np.cross(u, centres)
+    return centres + w * t + np.cross(u, t) + np.asarray(x, float)[:, None, :]
 
 
 def feed_schedule(diameters, names, *, rate: float, region, velocity=(0.0, 0.0, 0.0), t0: float = 0.0,
