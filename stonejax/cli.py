@@ -25,7 +25,6 @@ import time
 
 TRAJECTORY = "trajectory.csv"
 STATS = "stats.h5"
-_SERIES = ("t", "x", "v", "fluid", "contact", "collision", "water_u", "liquid")
 RECORD_EVERY = 10       # steps between trajectory records (or the snapshot interval, if it does not divide it)
 
 
@@ -99,8 +98,8 @@ def _write_stats(path, records, meta):
     from .io.hdf5 import atomic_path
     rec = stats.join(records)
     with atomic_path(path) as tmp, h5py.File(tmp, "w") as f:
-        for k, v in rec.items():
-            if k in _SERIES or k in ("active", "z", "mass", "volume", "diameter", "gravity"):
+        for k, v in rec.items():               # arrays as datasets, scalars and the section as attributes
+            if k != "section" and np.ndim(v) > 0:
                 f.create_dataset(k, data=np.asarray(v))
             else:
                 f.attrs[k] = v
@@ -127,12 +126,14 @@ def read_stats(path, t_max=float("inf")) -> dict:
     returns it, with the run's ``bed_top`` and ``stats_start``."""
     import h5py
     import numpy as np
+
+    from .stats import SERIES
     with h5py.File(path, "r") as f:
         rec = {k: np.asarray(f[k]) for k in f}
         rec.update({k: (tuple(v) if k == "section" else v.item() if hasattr(v, "item") else v)
                     for k, v in f.attrs.items()})
     keep = rec["t"] <= t_max * (1 + 1e-12)
-    for k in _SERIES:
+    for k in SERIES:
         rec[k] = rec[k][keep]
     return rec
 

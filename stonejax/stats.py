@@ -102,6 +102,10 @@ def collision_forces(config, params, state):
     return f
 
 
+# the entries of a ``sample`` record that grow with it (leading axis: the record)
+SERIES = ("t", "x", "v", "fluid", "contact", "collision", "water_u", "liquid")
+
+
 def sample(step, config, params, state, n_records: int, every: int, section=None):
     """(final state, record) over ``n_records`` x ``every`` calls of ``step(state, params)``.
 
@@ -128,8 +132,7 @@ def sample(step, config, params, state, n_records: int, every: int, section=None
     xc = (np.arange(nx) + 0.5) * dx
     in_section = jnp.asarray((xc >= x0) & (xc < x1), params.dx.dtype)[:, None, None]
     final, out = _sampler(step, config, n_records, every)(params, state, in_section)
-    names = ("t", "x", "v", "fluid", "contact", "collision", "water_u", "liquid")
-    rec = {k: np.asarray(v, float) for k, v in zip(names, out)}
+    rec = {k: np.asarray(v, float) for k, v in zip(SERIES, out)}
     clumps = params.stones.clumps
     rec.update(active=np.asarray(jnp.any(clumps.mask, axis=-1)), z=(np.arange(nz) + 0.5) * dx,
                mass=np.asarray(clumps.mass, float), volume=np.asarray(clumps.volume, float),
@@ -180,7 +183,7 @@ def join(records) -> dict:
     if not records:
         raise ValueError("join: no records")
     out = dict(records[0])
-    for k in ("t", "x", "v", "fluid", "contact", "collision", "water_u", "liquid"):
+    for k in SERIES:
         out[k] = np.concatenate([r[k] for r in records])
     return out
 

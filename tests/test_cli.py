@@ -9,7 +9,7 @@ import h5py
 import numpy as np
 import pytest
 
-from stonejax import cli
+from stonejax import cli, stats
 
 SHORT = ["channel.length=1.0", "run.t_end=0.04"]       # 31 steps of the one-stone reach
 
@@ -108,7 +108,7 @@ def test_cloud_run_records_statistics_and_restarts_them_bitwise(tmp_path):
     cli.run_scene("stone_cloud_reach", part, steps=20, restart=True, **kw)
     a, b = cli.read_stats(whole / "stats.h5"), cli.read_stats(part / "stats.h5")
     assert a["t"].shape == (2,) and a["x"].shape[1] > 5          # two records of the cloud's stones
-    for k in ("t", "x", "v", "fluid", "contact", "collision", "water_u", "liquid"):
+    for k in stats.SERIES:
         assert np.array_equal(a[k], b[k]), k
     assert np.all(np.isfinite(a["contact"])) and a["bed_top"] > 0
     pngs = cli.plot_run(whole)
