@@ -5,11 +5,12 @@ at 10 mm cells).
 
 Scene (``stonejax.scenes.settling``): a sphere of twice the water's density released from rest
 in a closed box 4 D wide and 12 D tall, Re = 10 (the viscosity set from the Schiller-Naumann
-velocity), float32, followed until its velocity changes by less than 0.2 % in 0.1 s. The box slows the sphere: its factor f = U(4 D) / U_inf is measured once at
-D/dx = 8, n = 2 from boxes 6 D and 8 D wide (linear in D / W), and each point's error is
-U / (f U_SN) - 1.
+velocity), float32, the relaxed merge of the settling scene (``--merge``; 0 is the paper's
+merge (5) once per step), followed until its velocity changes by less than 0.2 % in 0.1 s.
+The box slows the sphere: its factor f = U(4 D) / U(16 D) is measured at D/dx = 4, n = 2
+(``scenes.settling.wall_factor``, with the merge (5)), and each point's error is U / (f U_SN) - 1.
 
-Run:  python benchmarks/settling_accuracy.py [--quick] [--out benchmarks/results]
+Run:  python benchmarks/settling_accuracy.py [--quick] [--merge C] [--out benchmarks/results]
 (--quick: D/dx up to 8 only). The last line printed is one JSON object with ``rows``.
 """
 import argparse
@@ -25,15 +26,15 @@ import jax.numpy as jnp  # noqa: E402
 sys.path.insert(0, os.path.dirname(__file__))
 from _common import device, figure, save  # noqa: E402
 
-from stonejax.scenes.settling import settling, unbounded_velocity  # noqa: E402
+from stonejax.scenes.settling import MERGE, settling, wall_factor  # noqa: E402
 
 RE = 10.0
 WIDTH, HEIGHT = 4.0, 12.0
 
 
-def run(d_over_dx, subcells, width=WIDTH):
-    r = settling(RE, d_over_dx=d_over_dx, subcells=subcells, width=width, height=HEIGHT, dtype=jnp.float32,
-                 plateau=2e-3)
+def run(d_over_dx, subcells, merge, width=WIDTH):
+    r = settling(RE, d_over_dx=d_over_dx, subcells=subcells, width=width, height=HEIGHT, merge=merge,
+                 dtype=jnp.float32, plateau=2e-3)
     if r["errors"]:
         raise RuntimeError(f"D/dx = {d_over_dx}, n = {subcells}, width {width} D: error bits {r['errors']}")
     return r
@@ -42,21 +43,19 @@ def run(d_over_dx, subcells, width=WIDTH):
 def main():
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--quick", action="store_true", help="D/dx up to 8 only")
+    ap.add_argument("--merge", type=float, default=MERGE, help="Coupling.merge_viscous (0: the merge (5))")
     ap.add_argument("--out", default=os.path.join(os.path.dirname(__file__), "results"))
     args = ap.parse_args()
     sizes = [3, 4, 6, 8] if args.quick else [3, 4, 6, 8, 12, 16]
 
-    # the box's factor, at D/dx = 8, n = 2
-    ref = {w: run(8, 2, w) for w in (WIDTH, 6.0, 8.0)}
-    u_inf = unbounded_velocity(ref[6.0]["u_over_usn"], ref[8.0]["u_over_usn"], 6.0, 8.0)
-    factor = ref[WIDTH]["u_over_usn"] / u_inf
-    print(f"box factor f = U(4 D) / U_inf = {factor:.4f}; U_inf / U_SN = {u_inf:.4f} "
-          f"(6 D: {ref[6.0]['u_over_usn']:.4f}, 8 D: {ref[8.0]['u_over_usn']:.4f})", flush=True)
+    # the box's factor, at D/dx = 4, n = 2
+    factor = wall_factor(RE, WIDTH, height=HEIGHT, dtype=jnp.float32, plateau=2e-3)
+    print(f"box factor f = U(4 D) / U(16 D) = {factor:.4f} (D/dx = 4)", flush=True)
 
     rows = []
     for n in (1, 2, 4):
         for d in sizes:
-            r = ref[WIDTH] if (d, n) == (8, 2) else run(d, n)
+            r = run(d, n, args.merge)
             row = {"d_over_dx": d, "subcells": n, "re": RE, "rel_error": r["u_over_usn"] / factor - 1.0,
                    "wall_s": r["wall_s"], "compile_s": r["compile_s"], "steps": r["steps"],
                    "u_over_usn": r["u_over_usn"]}
@@ -79,7 +78,7 @@ def main():
         ax.set_title(f"Settling sphere, Re {RE:g}: error against cost (labels: D/dx)")
         save(fig, ax, args.out, "settling_accuracy.png")
     print(json.dumps({"device": device(), "re": RE, "box": [WIDTH, WIDTH, HEIGHT], "dtype": "float32",
-                      "box_factor": factor, "u_inf_over_usn_at_8": u_inf, "rows": rows}))
+                      "merge_viscous": args.merge, "box_factor": factor, "rows": rows}))
 
 
 if __name__ == "__main__":

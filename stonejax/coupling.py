@@ -79,13 +79,15 @@ class Coupling:
     min_density_ratio: float = 0.2
     viscous_shell: float = 1.0
     force: str = "exchange"
+    merge_viscous: float = 0.0
+    max_merge_cells: float = 3.0
 
     def __post_init__(self):
         for name, low in (("subcells", 1), ("window", 2)):
             v = getattr(self, name)
             if not (isinstance(v, (int, np.integer)) and not isinstance(v, bool) and v >= low):
                 raise ValueError(f"Coupling.{name} = {v!r}: must be an integer >= {low}")
-        for name in ("min_density_ratio", "viscous_shell"):
+        for name in ("min_density_ratio", "viscous_shell", "merge_viscous", "max_merge_cells"):
             r = getattr(self, name)
             if not (isinstance(r, (int, float)) and math.isfinite(r) and r >= 0):
                 raise ValueError(f"Coupling.{name} = {r!r}: must be a number >= 0")
@@ -269,15 +271,48 @@ def face_terms(config, body, windows, dx):
     return out
 
 
-def blend(u_star, faces, rho_s, rho_fluid_faces):
-    """(5) on every face: the predicted velocity pulled to the rigid velocity by a_f."""
-    u = []
+def blend(u_star, faces, rho_s, rho_fluid_faces, relax=None):
+    """(5) on every face: the predicted velocity pulled to the rigid velocity by a_f. Returns
+    the blended velocity and, per face, the share q of the slip u* - u_s that the stone's part
+    of the face gives up (its impulse per unit solid mass is q (u* - u_s), ``exchange_force``).
+
+    With k = (1 - a_f) rho_fl / (a_f rho_s + (1 - a_f) rho_fl), (5) merges the face's solid
+    and fluid shares into one velocity, u = (1 - k) U_s + k u*, U_s the face's rigid velocity
+    (its rigid momentum over a_f): an inelastic merge, once per step (``relax`` = None, q = k).
+
+    ``relax`` = (c, nu, dt, dx): the merge as a relaxation of the two shares towards each
+    other over the time tau = c dx^2 / nu (``Coupling.merge_viscous`` = c): the step carries
+    out the part theta = 1 - exp(-dt/tau) of it,
+
+        u = u* + theta (1 - k) (U_s - u*),   q = theta k.
+
+    Why: merged once per step, the shares exchange momentum at a rate that grows as dt falls
+    (every step merges them anew), so the no-slip of a partly solid cell and the drag depend
+    on the step (README, Known limits). Relaxed at a rate set by the cell and the flow, the
+    exchange per second does not depend on dt, and the water reaches into the diffuse layer a
+    fixed part of a cell, about sqrt(c) dx: c places the surface where it acts (calibrated on
+    the settling sphere, README). A fully solid face (k = 0) stays rigid. Where the flow
+    crosses a cell faster than tau (U tau / dx above ``Coupling.max_merge_cells``) the surface
+    turns porous and the step sets the POROUS_STONE bit."""
+    u, q = [], []
     for c in range(3):
         a_f, mom = faces[c][:2]
         a_f = jnp.minimum(a_f, 1.0)
         rf = rho_fluid_faces[c]
-        u.append((rho_s * mom + (1.0 - a_f) * rf * u_star[c]) / (a_f * rho_s + (1.0 - a_f) * rf))
-    return tuple(u)
+        den = a_f * rho_s + (1.0 - a_f) * rf
+        pulled = rho_s * mom / den                   # (1 - k) U_s
+        keep = (1.0 - a_f) * rf / den                # k
+        if relax is None:
+            u.append(pulled + keep * u_star[c])
+            q.append(keep)
+            continue
+        number, nu, dt, dx = relax
+        solid = (1.0 - keep) > 1e-9                  # elsewhere u = u*; the safe branch keeps gradients finite
+        slip = u_star[c] - pulled / jnp.where(solid, 1.0 - keep, 1.0)
+        theta = jnp.where(keep > 0, -jnp.expm1(-dt * nu / (number * dx * dx)), 1.0)
+        u.append(u_star[c] - theta * (1.0 - keep) * jnp.where(solid, slip, 0.0))
+        q.append(theta * keep)
+    return tuple(u), tuple(q)
 
 
 def _gather(field, kinds, origin, shape):
@@ -369,7 +404,7 @@ def check_stones_in_domain(config, params, stones):
 
 
 def exchange_force(config, body, windows, faces, u_old, u_star, u_new, rho_s, rho_fluid_faces, gravity,
-                   a_covered, dx, dt):
+                   a_covered, dx, dt, merged=None):
     """Force [N] and torque [N m] per stone, (B, 3) each: the momentum the step moves between
     the water and each stone's region, so that water plus stones conserve momentum exactly.
 
@@ -398,7 +433,12 @@ def exchange_force(config, body, windows, faces, u_old, u_star, u_new, rho_s, rh
         rf = rho_fluid_faces[c]
         rf = g(jnp.broadcast_to(rf, config.face_shape(c))) if jnp.ndim(rf) else rf
         uo = g(u_old[c])
-        dp = (blocks * (rho_s * (g(u_new[c]) - us) + rf * (g(u_star[c]) - uo - dt * gravity[c]))
+        if merged is None:          # the merge (5): the solid share ends at u^{n+1}
+            solid = g(u_new[c]) - us
+        else:                       # the relaxed merge: the projection's change plus q (u* - u_s)
+            u_b, q = merged[0][c], merged[1][c]
+            solid = g(u_new[c]) - g(u_b) + g(q) * (g(u_star[c]) - us)
+        dp = (blocks * (rho_s * solid + rf * (g(u_star[c]) - uo - dt * gravity[c]))
               + g(a_covered[c]) * rf * uo) * (vol / dt)
         F.append(jnp.sum(dp, axis=(1, 2, 3)))
         e = jnp.zeros(3, r.dtype).at[c].set(1.0)

@@ -19,6 +19,7 @@ DEM_DT = 1 << 4
 NEIGHBOR_OVERFLOW = 1 << 5
 STONE_LEFT_DOMAIN = 1 << 6
 LIGHT_STONE = 1 << 7
+POROUS_STONE = 1 << 8
 
 _MESSAGES = {
     CFL: ("advective CFL number above the configured limit (Config.cfl_max)",
@@ -40,6 +41,10 @@ _MESSAGES = {
     LIGHT_STONE: ("a stone lighter than Coupling.min_density_ratio times the water: the explicit fluid "
                   "force makes its velocity oscillate after release (README, light stones)",
                   "model it as a heavier stone, or lower Coupling.min_density_ratio knowingly"),
+    POROUS_STONE: ("the flow crosses more than Coupling.max_merge_cells cells in the relaxed merge's time "
+                   "c dx^2 / nu (c = Coupling.merge_viscous): the stones' diffuse surface turns porous and the "
+                   "drag falls (README, settling)",
+                   "refine dx, or use the merge (5) once per step (Coupling.merge_viscous = 0)"),
 }
 
 

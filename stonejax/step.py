@@ -78,8 +78,11 @@ def make_step(config):
         if stones:
             with jax.named_scope("impose_solid"):
                 rho_fl_f = tuple(jnp.broadcast_to(r, s) for r, s in zip(rho_pf, config.face_shapes))
-                u_star = apply_velocity_bc(coupling.blend(u_star, faces, params.rho_s, rho_fl_f), kinds,
-                                           params.inflow)
+                c = config.coupling.merge_viscous
+                relax = (c, params.mu_l / params.rho_l, params.dt, params.dx) if c else None
+                u_blend, share = coupling.blend(u_star, faces, params.rho_s, rho_fl_f, relax)
+                u_star = apply_velocity_bc(u_blend, kinds, params.inflow)
+                merged = None if relax is None else (u_star, share)
         with jax.named_scope("project"):
             beta = tuple(1.0 / r for r in rho_f)
             u, phi, stats = project(config.pressure_solver, u_star, beta, kinds, params.dx, params.dt)
@@ -89,7 +92,7 @@ def make_step(config):
                     covered = tuple(n - p for p, n in zip(cell_to_faces(a_prev, kinds), cell_to_faces(a, kinds)))
                     fluid_force = coupling.exchange_force(config, body, windows, faces, state.u, u_pred, u,
                                                           params.rho_s, rho_pf, params.gravity, covered, params.dx,
-                                                          params.dt)
+                                                          params.dt, merged)
                 else:
                     gp = gradient(state.p + phi, kinds, params.dx)
                     pressure = tuple(-gp[c] - params.pressure_gradient[c] for c in range(3))
@@ -116,6 +119,10 @@ def make_step(config):
                 density = params.stones.clumps.mass / params.stones.clumps.volume
                 light = jnp.any(density < config.coupling.min_density_ratio * params.rho_l)
                 bits = bits | jnp.where(light, errors.LIGHT_STONE, 0).astype(jnp.int32)
+            if stones and config.coupling.merge_viscous:   # the flow crosses more cells than merge in tau
+                cells = speed * config.coupling.merge_viscous * params.dx * params.rho_l / params.mu_l
+                bits = bits | jnp.where(cells > config.coupling.max_merge_cells, errors.POROUS_STONE,
+                                        0).astype(jnp.int32)
             first = (state.errors == 0) & (bits != 0)
         return State(
             u=u, p=state.p + phi, h_prev=h, a=a, f=f, t=state.t + params.dt, step=state.step + 1,

@@ -129,7 +129,8 @@ def test_heavy_sphere_sinks_and_light_one_rises(force):
     assert out[1500.0] < 0 < out[700.0]
 
 
-def _periodic_scene(rho_s, v0, *, n=16, dx=0.005, D=0.03, dt=2e-3, gravity=0.0, force="exchange"):
+def _periodic_scene(rho_s, v0, *, n=16, dx=0.005, D=0.03, dt=2e-3, gravity=0.0, force="exchange", merge=0.0,
+                    mu=1e-2):
     """A sphere moving through water in a box periodic along x and y between free-slip walls
     in z (no wall can push along x or y)."""
     clumps = shapes.pad_shapes([shapes.from_spheres([((0.0, 0.0, 0.0), D / 2)])], rho_s=rho_s)
@@ -137,10 +138,11 @@ def _periodic_scene(rho_s, v0, *, n=16, dx=0.005, D=0.03, dt=2e-3, gravity=0.0, 
     dcfg = dem.DEMConfig(n_stones=1, capacity=1, lo=(0, 0, 0), hi=(L, L, L), cell=L / 2, skin=0.002, max_neighbors=0)
     per, fs = ("periodic",) * 2, ("free_slip",) * 2
     cfg = sj.Config(shape=(n, n, n), boundaries=(per, per, fs), stones=dcfg,
-                    coupling=coupling.Coupling(subcells=2, force=force, window=coupling.window_for(clumps, dx)))
+                    coupling=coupling.Coupling(subcells=2, force=force, window=coupling.window_for(clumps, dx),
+                                               merge_viscous=merge))
     g = (0.0, 0.0, -gravity)
     dp = dem.DEMParams(contact=ct.contact_params(), clumps=clumps, gravity=jnp.asarray(g))
-    params = sj.make_params(cfg, dx=dx, dt=dt, rho=RHO, mu=1e-2, rho_s=rho_s, gravity=g, stones=dp)
+    params = sj.make_params(cfg, dx=dx, dt=dt, rho=RHO, mu=mu, rho_s=rho_s, gravity=g, stones=dp)
     ds = dem.init_state(dcfg, dp, rigid.init_body(np.array([[L / 2 + 0.001, L / 2 - 0.0007, L / 2]]),
                                                   v=np.asarray([v0])))
     z = (np.arange(n) + 0.5) * dx
@@ -156,13 +158,13 @@ def _momentum(params, st):
     return np.asarray(water) + np.asarray(stone)
 
 
-@pytest.mark.parametrize("rho_s", [2000.0, 1000.0])
-def test_water_plus_stone_momentum_is_conserved(rho_s):
+@pytest.mark.parametrize("rho_s, merge", [(2000.0, 0.0), (1000.0, 0.0), (2000.0, 0.15)])
+def test_water_plus_stone_momentum_is_conserved(rho_s, merge):
     """With the exchange force the step moves momentum between water and stone and creates
     none: along the periodic axes, with gravity along z, the momentum of water plus stone
-    stays at its start to round-off every step (the volume integral (10) creates 40 % in 60
-    steps here, README)."""
-    cfg, params, st = _periodic_scene(rho_s, (0.1, 0.03, -0.02), gravity=G)
+    stays at its start to round-off every step, with the merge (5) and with the relaxed merge
+    (the volume integral (10) creates 40 % in 60 steps here, README)."""
+    cfg, params, st = _periodic_scene(rho_s, (0.1, 0.03, -0.02), gravity=G, merge=merge, mu=0.5 if merge else 1e-2)
     step = jax.jit(make_step(cfg))
     p0 = _momentum(params, st)
     scale = float(params.stones.clumps.mass[0]) * 0.1
@@ -173,12 +175,61 @@ def test_water_plus_stone_momentum_is_conserved(rho_s):
     assert int(st.errors) == 0
     assert float(jnp.abs(st.stones.body.v[0, 0])) < 0.09             # the stone did give momentum away
     assert worst < 1e-12
+    if merge:
+        # in water 50 times less viscous the flow crosses 50 times more cells per merge time: POROUS_STONE
+        thin = dataclasses.replace(params, mu_l=params.mu_l / 50)
+        assert int(step(st, thin).errors) == sj.errors.POROUS_STONE
+        return
     # the volume integral of (10) does not conserve it
     cfg, params, st = _periodic_scene(rho_s, (0.1, 0.03, -0.02), gravity=G, force="volume")
     step = jax.jit(make_step(cfg))
     for _ in range(10):
         st = step(st, params)
     assert float(np.max(np.abs(_momentum(params, st) - p0))) / scale > 1e-3
+
+
+def _faces(a, us):
+    """One component's face terms (a_f, a_f U_s) and two zero components."""
+    a = jnp.asarray(a)
+    zero = (jnp.zeros_like(a), jnp.zeros_like(a))
+    return [(a, a * us), zero, zero]
+
+
+def test_relaxed_merge_limits_and_rate():
+    """The relaxed merge of ``coupling.blend``: the part theta = 1 - exp(-dt/tau) of (5),
+    tau = c dx^2 / nu; as dt/tau grows it is (5); a solid face is rigid and a
+    fluid face untouched at any rate; the stone's impulse share q = theta k; gradients finite
+    at a_f = 0 and 1."""
+    rho_s, rho_fl, us = 2000.0, 1000.0, 0.3
+    a = jnp.asarray([0.0, 0.2, 0.5, 0.9, 1.0])
+    u_star = (jnp.asarray([0.1, -0.2, 0.05, 0.4, 0.7]), jnp.zeros(5), jnp.zeros(5))
+    rf = (jnp.full(5, rho_fl),) * 3
+    paper, q5 = coupling.blend(u_star, _faces(a, us), rho_s, rf)
+    k = (1 - a) * rho_fl / (a * rho_s + (1 - a) * rho_fl)
+    np.testing.assert_allclose(paper[0], (1 - k) * us + k * u_star[0], rtol=1e-14)
+    np.testing.assert_allclose(q5[0], k, rtol=1e-14)
+    nu, dx, dt, cv = 2e-3, 0.005, 1e-3, 0.15
+    u, q = coupling.blend(u_star, _faces(a, us), rho_s, rf, (cv, nu, dt, dx))
+    theta = 1 - np.exp(-dt * nu / (cv * dx * dx))
+    want = u_star[0] + theta * (1 - k) * (us - u_star[0])
+    np.testing.assert_allclose(u[0], np.where(a == 1, us, np.where(a == 0, u_star[0], want)), rtol=1e-13)
+    np.testing.assert_allclose(q[0][1:4], (theta * k)[1:4], rtol=1e-13)
+    assert float(u[0][0]) == float(u_star[0][0]) and float(u[0][4]) == us
+    # a step much longer than tau is the merge (5)
+    long, _ = coupling.blend(u_star, _faces(a, us), rho_s, rf, (cv, nu, 1e3, dx))
+    np.testing.assert_allclose(long[0], paper[0], rtol=1e-12)
+    assert 0.2 < float(theta) < 0.8                     # a step of the order of tau: a partial merge
+
+    def total(a_, us_):
+        out, share = coupling.blend(u_star, _faces(a_, us_), rho_s, rf, (cv, nu, dt, dx))
+        return jnp.sum(out[0] ** 2) + jnp.sum(share[0])
+
+    ga, gu = jax.grad(total, argnums=(0, 1))(a, jnp.asarray(us))
+    assert np.all(np.isfinite(ga)) and np.isfinite(float(gu))
+    eps = 1e-6
+    e = jnp.zeros(5).at[2].set(eps)
+    fd = (float(total(a + e, us)) - float(total(a - e, us))) / (2 * eps)
+    assert float(ga[2]) == pytest.approx(fd, rel=1e-6)
 
 
 def test_bad_stone_input_is_refused():

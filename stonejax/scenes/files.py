@@ -5,7 +5,8 @@ A scene file has the tables [scene] (name, description), [grid] (cells, dx [m], 
 "closed" for six no-slip walls or "shear" for periodic x and y between no-slip z walls that
 move at -U and +U), [fluid] (density [kg/m^3], viscosity: dynamic [Pa s], gravity [m/s^2],
 shear_rate [1/s] for "shear"), [stone] (shape: a library name, diameter: nominal [m],
-density [kg/m^3], position [m], velocity [m/s], held: true to hold it, subcells) and [run]
+density [kg/m^3], position [m], velocity [m/s], held: true to hold it, subcells, merge: the
+relaxed merge's ``Coupling.merge_viscous``, 0 for the merge (5) once per step) and [run]
 (dt [s], steps). Every value is checked before anything is built: a bad one is refused with
 the file, the table, the key, the value and the valid range; an unknown key is refused too.
 
@@ -29,7 +30,8 @@ _SCHEMA = {
               "gravity": ("vec3", None, [0.0, 0.0, -9.81]), "shear_rate": (float, ">= 0", 0.0)},
     "stone": {"shape": (str, "library", "sphere"), "diameter": (float, "> 0", None), "density": (float, "> 0", 2650.0),
               "position": ("vec3", None, None), "velocity": ("vec3", None, [0.0, 0.0, 0.0]), "held": (bool, None, False),
-              "subcells": (int, ">= 1", 2)},
+              "subcells": (int, ">= 1", 2),
+              "merge": (float, ">= 0", 0.0)},
     "run": {"dt": (float, "> 0", None), "steps": (int, ">= 0", 100)},
 }
 
@@ -241,7 +243,8 @@ def load(name_or_path, dtype=None, overrides=()):
     wall, per = ("no_slip", "no_slip"), ("periodic", "periodic")
     boundaries = (wall, wall, wall) if g["boundaries"] == "closed" else (per, per, wall)
     cfg = Config(shape=tuple(n), boundaries=boundaries, stones=dcfg, move_stones=not st["held"],
-                 coupling=coupling.Coupling(subcells=st["subcells"], window=coupling.window_for(clumps, dx)))
+                 coupling=coupling.Coupling(subcells=st["subcells"], window=coupling.window_for(clumps, dx),
+                                            merge_viscous=st["merge"]))
     dp = dem.DEMParams(contact=ct.contact_params(dtype=dtype), clumps=clumps, gravity=jnp.asarray(fl["gravity"], dtype))
     extra = {}
     velocity = None

@@ -7,11 +7,14 @@ s = rho_s / rho_w. For a chosen particle Reynolds number Re the viscosity is set
 nu = U D / Re with U the correlation's terminal velocity, so the simulated sphere should fall
 at U in an unbounded fluid.
 
-A box slows a sphere down. ``settling`` runs one closed box W wide; ``unbounded_velocity``
-removes the walls' effect by two box widths: at the Reynolds numbers here the retardation
-is, to first order, linear in lambda = D / W (Faxen's law at low Re, a weaker one at higher
-Re), so U(W) = U_inf (1 - k lambda) and two widths give U_inf by linear extrapolation to
-lambda = 0.
+A box slows a sphere down, and the walls' effect does not fall off like D / W at these
+Reynolds numbers: measured at D/dx = 4 over boxes 6 to 24 D wide (``benchmarks/settling_walls.py``)
+U(W) approaches U_inf like (D/W)^3 to (D/W)^4 (the far field of a settling sphere decays faster
+than the Stokeslet's 1/r once the Oseen length nu/U is shorter than the distance to the walls),
+so a linear extrapolation in D / W from 6 and 8 D overshoots U_inf by 4 to 14 %. ``wall_factor``
+measures f(W) = U(W) / U(16 D) at D/dx = 4 instead, and a run in a box W wide at any resolution
+is divided by it; f agrees between D/dx = 4 and 8 within 0.4 % (6 D against 8 D boxes), and a
+16 D box is within 0.25 % of 24 D.
 """
 from __future__ import annotations
 
@@ -23,6 +26,9 @@ import jax.numpy as jnp
 import numpy as np
 
 
+MERGE = 0.15     # Coupling.merge_viscous of the settling scenes, calibrated here (README)
+
+
 def schiller_naumann_velocity(re: float, diameter: float, ratio: float, g: float = 9.81) -> float:
     """Terminal velocity [m/s] of the Schiller-Naumann drag at particle Reynolds number ``re``."""
     cd = 24.0 / re * (1.0 + 0.15 * re ** 0.687)
@@ -30,11 +36,13 @@ def schiller_naumann_velocity(re: float, diameter: float, ratio: float, g: float
 
 
 def settling_scene(re, *, d_over_dx=8.0, width=6.0, height=12.0, subcells=2, ratio=2.0, diameter=0.04,
-                   rho=1000.0, force="exchange", dt_scale=1.0, dtype=None):
+                   rho=1000.0, force="exchange", dt_scale=1.0, merge=None, dtype=None):
     """(config, params, state, info) of a sphere at rest near the top of a closed box
     ``width`` x ``width`` x ``height`` diameters; ``info`` holds U_SN, nu and dt. ``force``:
-    the fluid force of ``coupling.Coupling``. The step is dt_scale x min(0.07 dx^2 / nu,
-    0.2 dx / U_SN): the terminal velocity depends on it (README, Known limits)."""
+    the fluid force of ``coupling.Coupling``; ``merge``: its ``merge_viscous`` (default ``MERGE``,
+    0 for the merge (5) once per step). The step is dt_scale x min(0.07 dx^2 / nu, 0.2 dx / U_SN);
+    with the relaxed merge the terminal velocity hardly depends on it, with (5) it does
+    (README, Known limits)."""
     from .. import coupling
     from ..config import Config
     from ..params import make_params
@@ -59,7 +67,8 @@ def settling_scene(re, *, d_over_dx=8.0, width=6.0, height=12.0, subcells=2, rat
                          skin=0.1 * dx, max_neighbors=0)
     wall = ("no_slip", "no_slip")
     cfg = Config(shape=(nw, nw, nh), boundaries=(wall, wall, wall), stones=dcfg,
-                 coupling=coupling.Coupling(subcells=subcells, window=coupling.window_for(clumps, dx), force=force))
+                 coupling=coupling.Coupling(subcells=subcells, window=coupling.window_for(clumps, dx), force=force,
+                                               merge_viscous=MERGE if merge is None else merge))
     dp = dem.DEMParams(contact=ct.contact_params(dtype=dtype), clumps=clumps,
                        gravity=jnp.asarray([0.0, 0.0, -9.81], dtype))
     params = make_params(cfg, dx=dx, dt=dt, rho=rho, mu=rho * nu, rho_s=rho * ratio, stones=dp, dtype=dtype)
@@ -106,7 +115,16 @@ def settling(re, *, chunk=None, max_steps=20000, floor=2.0, plateau=None, **kw) 
             "errors": int(state.errors), "compile_s": compile_s, "wall_s": wall_s, "steps": steps, **info}
 
 
-def unbounded_velocity(u_narrow: float, u_wide: float, width_narrow: float, width_wide: float) -> float:
-    """U_inf from the terminal velocities in two box widths [D], linear in lambda = D / W."""
-    ln, lw = 1.0 / width_narrow, 1.0 / width_wide
-    return (u_wide * ln - u_narrow * lw) / (ln - lw)
+HEIGHT = {1.0: 10.0, 10.0: 12.0, 100.0: 24.0}     # box heights [D] long enough to reach U (0.3 % at Re 10)
+
+
+def wall_factor(re, width, *, far=16.0, d_over_dx=4.0, merge=0.0, **kw) -> float:
+    """f(W) = U(W) / U(far) [-]: the box's effect on the terminal velocity, from two runs at
+    ``d_over_dx`` (default 4) in boxes ``width`` and ``far`` diameters wide, with the merge (5)
+    once per step (``merge`` = 0: at D/dx = 4 the relaxed merge of ``MERGE`` is outside its range
+    at Re 100) (``kw`` as for ``settling``: height, dtype...)."""
+    u = [settling(re, d_over_dx=d_over_dx, width=w, merge=merge, **kw) for w in (width, far)]
+    for w, r in zip((width, far), u):
+        if r["errors"]:
+            raise RuntimeError(f"wall_factor: Re {re:g}, {w:g} D box: error bits {r['errors']}")
+    return u[0]["u_over_usn"] / u[1]["u_over_usn"]

@@ -1,44 +1,48 @@
 """A sphere settling in a closed box of still water at Re 1, 10 and 100 (slow): the terminal
-velocity against Schiller-Naumann at D/dx = 8, the box's walls removed by two box widths
-(6 D and 8 D) and linear extrapolation in D / W (``scenes.settling``). float32, as a
-production run; 6 runs, about 21 min on 2 cores.
+velocity against Schiller-Naumann at D/dx = 8 with the relaxed merge of the settling scenes
+(``scenes.settling.MERGE``), float32, as a production run.
 
-Measured (exchange force, two sub-cells): U_inf / U_SN = 1.09 at Re 1, 1.011 at Re 10 and
-0.955 at Re 100. The drag is right where inertia and viscosity share it and errs either way
-of it: at Re 1 the diffuse surface makes the sphere look smaller to the viscous flow, at
-Re 100 its boundary layer (about D / sqrt(Re) = 0.8 dx thick) is not resolved (README)."""
+The walls: the run in a box 8 D wide is divided by the wall factor f = U(8 D) / U(16 D)
+measured at D/dx = 4 with the merge (5) (``wall_factor``; it agrees between D/dx = 4 and 8 within 0.4 %, and
+16 D is within 0.25 % of 24 D, ``benchmarks/settling_walls.py``). A linear extrapolation in
+D / W from two narrow boxes, which this test used before, overshoots U_inf by 4 to 14 % here.
+About 25 min on 2 cores.
+"""
 import jax.numpy as jnp
 import pytest
 
-from stonejax.scenes.settling import settling, unbounded_velocity
+from stonejax.scenes.settling import HEIGHT, MERGE, settling, wall_factor
 
 pytestmark = pytest.mark.slow
 
-CASES = {1.0: dict(height=10.0, max_steps=5000), 10.0: dict(height=12.0), 100.0: dict(height=24.0)}
+WIDTH = 8.0
 
 
-def _u_inf(re):
-    u = {w: settling(re, width=w, dtype=jnp.float32, **CASES[re]) for w in (6.0, 8.0)}
-    for w, r in u.items():
-        assert r["errors"] == 0, f"Re {re}, {w} D box: error bits {r['errors']}"
-    narrow, wide = u[6.0]["u_over_usn"], u[8.0]["u_over_usn"]
-    assert narrow < wide < 1.2                 # the wider box slows the sphere less
-    u_inf = unbounded_velocity(narrow, wide, 6.0, 8.0)
-    print(f"Re {re:g}: U/U_SN = {narrow:.4f} (6 D), {wide:.4f} (8 D) -> {u_inf:.4f} unbounded")
-    return u_inf
+def _u_inf(re, merge=MERGE):
+    r = settling(re, width=WIDTH, height=HEIGHT[re], merge=merge, dtype=jnp.float32)
+    assert r["errors"] == 0, f"Re {re}: error bits {r['errors']}"
+    f = wall_factor(re, WIDTH, height=HEIGHT[re], dtype=jnp.float32)
+    assert 0.85 < f < 1.0                      # the walls slow the sphere, less in the wider box
+    print(f"Re {re:g}: U/U_SN = {r['u_over_usn']:.4f} in {WIDTH:g} D, wall factor {f:.4f} "
+          f"-> {r['u_over_usn'] / f:.4f} unbounded")
+    return r["u_over_usn"] / f
 
 
-def test_settling_at_re_10_matches_schiller_naumann():
-    assert _u_inf(10.0) == pytest.approx(1.0, abs=0.04)
+@pytest.mark.parametrize("re", [1.0, 10.0, 100.0])
+def test_settling_matches_schiller_naumann(re):
+    assert _u_inf(re) == pytest.approx(1.0, abs=0.04)
 
 
-@pytest.mark.xfail(strict=True, reason="measured 1.09 of Schiller-Naumann at D/dx = 8: the viscous drag of the "
-                                       "diffuse surface is too low at Re 1")
-def test_settling_at_re_1_matches_schiller_naumann():
-    assert _u_inf(1.0) == pytest.approx(1.0, abs=0.04)
+def test_relaxed_merge_makes_the_terminal_velocity_independent_of_dt():
+    """Re 10, D/dx = 4, box 6 D: halving dt moves U by under 1 % with the relaxed merge, by
+    4 % with the merge (5) once per step (``benchmarks/settling_timestep.py``)."""
+    def u(merge, s):
+        r = settling(10.0, d_over_dx=4, width=6.0, height=HEIGHT[10.0], merge=merge, dt_scale=s, dtype=jnp.float32)
+        assert r["errors"] == 0
+        return r["u_over_usn"]
 
-
-@pytest.mark.xfail(strict=True, reason="measured 0.955 of Schiller-Naumann at D/dx = 8: the boundary layer is "
-                                       "thinner than a cell at Re 100")
-def test_settling_at_re_100_matches_schiller_naumann():
-    assert _u_inf(100.0) == pytest.approx(1.0, abs=0.04)
+    relaxed = [u(MERGE, s) for s in (1.0, 0.5)]
+    paper = [u(0.0, s) for s in (1.0, 0.5)]
+    print(f"U/U_SN at dt, dt/2: relaxed {relaxed}, merge (5) {paper}")
+    assert abs(relaxed[1] / relaxed[0] - 1) < 0.01
+    assert abs(paper[1] / paper[0] - 1) > 0.03
