@@ -9,12 +9,12 @@ at U in an unbounded fluid.
 
 A box slows a sphere down, and the walls' effect does not fall off like D / W at these
 Reynolds numbers: measured at D/dx = 4 over boxes 6 to 24 D wide (``benchmarks/settling_walls.py``)
-U(W) approaches U_inf like (D/W)^3 to (D/W)^4 (the far field of a settling sphere decays faster
+U(W) approaches U_inf like (D/W)^2.5 to (D/W)^6 (the far field of a settling sphere decays faster
 than the Stokeslet's 1/r once the Oseen length nu/U is shorter than the distance to the walls),
-so a linear extrapolation in D / W from 6 and 8 D overshoots U_inf by 4 to 14 %. ``wall_factor``
+so a linear extrapolation in D / W from 6 and 8 D overshoots U_inf by 3 to 17 %. ``wall_factor``
 measures f(W) = U(W) / U(16 D) at D/dx = 4 instead, and a run in a box W wide at any resolution
 is divided by it; f agrees between D/dx = 4 and 8 within 0.4 % (6 D against 8 D boxes), and a
-16 D box is within 0.25 % of 24 D.
+16 D box is within 0.3 % of 24 D.
 """
 from __future__ import annotations
 

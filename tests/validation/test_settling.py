@@ -4,8 +4,8 @@ velocity against Schiller-Naumann at D/dx = 8 with the relaxed merge of the sett
 
 The walls: the run in a box 8 D wide is divided by the wall factor f = U(8 D) / U(16 D)
 measured at D/dx = 4 with the merge (5) (``wall_factor``; it agrees between D/dx = 4 and 8 within 0.4 %, and
-16 D is within 0.25 % of 24 D, ``benchmarks/settling_walls.py``). A linear extrapolation in
-D / W from two narrow boxes, which this test used before, overshoots U_inf by 4 to 14 % here.
+16 D is within 0.3 % of 24 D, ``benchmarks/settling_walls.py``). A linear extrapolation in
+D / W from two narrow boxes overshoots U_inf by 3 to 17 % here.
 About 25 min on 2 cores.
 """
 import jax.numpy as jnp
