@@ -65,6 +65,7 @@ def main():
     ap.add_argument("--quick", action="store_true", help="D/dx up to 8 only")
     ap.add_argument("--merge", type=float, default=MERGE, help="Coupling.merge_viscous (0: the merge (5))")
     ap.add_argument("--subcells", type=int, nargs="+", default=[1, 2, 4])
+    ap.add_argument("--sizes", type=int, nargs="+", help="the D/dx values (default 3 4 6 8 12 16)")
     ap.add_argument("--replot", metavar="FILE", help="draw the chart from the rows printed in FILE, run nothing")
     ap.add_argument("--out", default=os.path.join(os.path.dirname(__file__), "results"))
     args = ap.parse_args()
@@ -73,7 +74,7 @@ def main():
             rows = [json.loads(line) for line in f if line.startswith('{"d_over_dx"')]
         chart(rows, args.out)
         return
-    sizes = [3, 4, 6, 8] if args.quick else [3, 4, 6, 8, 12, 16]
+    sizes = args.sizes or ([3, 4, 6, 8] if args.quick else [3, 4, 6, 8, 12, 16])
 
     # the box's factor, at D/dx = 4, n = 2
     factor = wall_factor(RE, WIDTH, height=HEIGHT, dtype=jnp.float32, plateau=2e-3)
