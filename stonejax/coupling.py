@@ -21,7 +21,9 @@ face. The blend (5) of the predicted velocity u* on a face is
 
     u = { a_f rho_s u_s + (1 - a_f) rho_fl u* } / { a_f rho_s + (1 - a_f) rho_fl },
 
-rho_fl the fluid density there (water, or the water-air mixture of (4)).
+rho_fl the fluid density there (water, or the water-air mixture of (4)). Applied once per
+step, as the paper does, the drag depends on dt; ``Coupling.merge_viscous`` = c > 0 relaxes
+the merge over c dx^2 / nu instead (``blend``), which removes that dependence.
 
 Force and torque (10)-(11). ``Coupling.force`` chooses how the integral of -grad P +
 rho (nu + nu_t) lap u over the stone's volume is evaluated:
@@ -288,8 +290,8 @@ def blend(u_star, faces, rho_s, rho_fluid_faces, relax=None):
 
     Why: merged once per step, the shares exchange momentum at a rate that grows as dt falls
     (every step merges them anew), so the no-slip of a partly solid cell and the drag depend
-    on the step (README, Known limits). Relaxed at a rate set by the cell and the flow, the
-    exchange per second does not depend on dt, and the water reaches into the diffuse layer a
+    on the step (README, Known limits). Relaxed over a time set by the cell and the viscosity,
+    the exchange per second does not depend on dt, and the water reaches into the diffuse layer a
     fixed part of a cell, about sqrt(c) dx: c places the surface where it acts (calibrated on
     the settling sphere, README). A fully solid face (k = 0) stays rigid. Where the flow
     crosses a cell faster than tau (U tau / dx above ``Coupling.max_merge_cells``) the surface
@@ -418,7 +420,9 @@ def exchange_force(config, body, windows, faces, u_old, u_star, u_new, rho_s, rh
     stone's region (the rest of (10)), without the weight of the water the stone displaces,
     and the third the water on the faces the stone moves into, which joins it (a_covered =
     a^n - a^{n-1}, negative where it moves out; the global field, so exact for a stone whose
-    window holds no other stone)."""
+    window holds no other stone). With the relaxed merge (``merged`` = the blended velocity and
+    the share q of ``blend``) the first term is a rho_s ((u^{n+1} - u_blend) + q (u* - u_s)):
+    the projection's change plus the impulse the merge took from the stone's share."""
     origin = windows[0]
     vol = dx ** 3
     w_world = quat_rotate(body.q, body.omega)
