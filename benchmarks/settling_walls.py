@@ -7,10 +7,10 @@ walls' effect falls off much faster than D / W here, so the linear extrapolation
 from two narrow boxes, which assumes the Stokes far field, overshoots U_inf; this run
 measures the decay (the local exponent p of U_inf - U ~ (D/W)^p is printed).
 
-Run:  python benchmarks/settling_walls.py [--re 1 10 100] [--merge C] [--out benchmarks/results]
+Run:  python benchmarks/settling_walls.py [--re 1 10 100] [--merge C] > results/settling_walls_cpu1.txt
 (--merge: ``Coupling.merge_viscous``, default 0, the merge (5) once per step, as ``wall_factor``
-uses: at D/dx = 4 the settling scenes' relaxed merge is outside its range at Re 100). The last line printed is
-one JSON object with ``rows`` (re, width, u_over_usn, wall_factor, steps, wall_s).
+uses: at D/dx = 4 the settling scenes' relaxed merge is outside its range at Re 100).
+The last line printed is one JSON object with ``rows`` (re, width, u_over_usn, wall_factor, steps, wall_s).
 """
 import argparse
 import json
@@ -35,7 +35,6 @@ def main():
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--re", type=float, nargs="+", default=[1.0, 10.0, 100.0])
     ap.add_argument("--merge", type=float, default=0.0)
-    ap.add_argument("--out", default=os.path.join(os.path.dirname(__file__), "results"))
     args = ap.parse_args()
     rows = []
     for re in args.re:
@@ -46,13 +45,12 @@ def main():
             if r["errors"]:
                 raise RuntimeError(f"Re {re:g}, {w:g} D: error bits {r['errors']}")
             u[w] = r["u_over_usn"]
-            print(json.dumps({"re": re, "width": w, "u_over_usn": u[w], "steps": r["steps"],
-                              "wall_s": r["wall_s"]}), flush=True)
-            rows.append({"re": re, "width": w, "u_over_usn": u[w], "steps": r["steps"], "wall_s": r["wall_s"]})
+            row = {"re": re, "width": w, "u_over_usn": u[w], "steps": r["steps"], "wall_s": r["wall_s"]}
+            print(json.dumps(row), flush=True)
+            rows.append(row)
         far = u[WIDTHS[-1]]
-        for row in rows:
-            if row["re"] == re:
-                row["wall_factor"] = row["u_over_usn"] / far
+        for row in rows[-len(WIDTHS):]:
+            row["wall_factor"] = row["u_over_usn"] / far
         gaps = [far - u[w] for w in WIDTHS[:-1]]
         exps = [math.log(g0 / g1) / math.log(w1 / w0) if g0 > 0 and g1 > 0 else None
                 for g0, g1, w0, w1 in zip(gaps, gaps[1:], WIDTHS, WIDTHS[1:])]

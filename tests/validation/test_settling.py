@@ -3,8 +3,8 @@ velocity against Schiller-Naumann at D/dx = 8 with the relaxed merge of the sett
 (``scenes.settling.MERGE``), float32, as a production run.
 
 The walls: the run in a box 8 D wide is divided by the wall factor f = U(8 D) / U(16 D)
-measured at D/dx = 4 with the merge (5) (``wall_factor``; it agrees between D/dx = 4 and 8 within 0.4 %, and
-16 D is within 0.3 % of 24 D, ``benchmarks/settling_walls.py``). A linear extrapolation in
+measured at D/dx = 4 with the merge (5) (``wall_factor``; it agrees between D/dx = 4 and 8
+within 0.4 %, and 16 D is within 0.3 % of 24 D, ``benchmarks/settling_walls.py``). A linear extrapolation in
 D / W from two narrow boxes overshoots U_inf by 3 to 17 % here.
 About 25 min on 2 cores.
 """
@@ -18,8 +18,8 @@ pytestmark = pytest.mark.slow
 WIDTH = 8.0
 
 
-def _u_inf(re, merge=MERGE):
-    r = settling(re, width=WIDTH, height=HEIGHT[re], merge=merge, dtype=jnp.float32)
+def _u_inf(re):
+    r = settling(re, width=WIDTH, height=HEIGHT[re], merge=MERGE, dtype=jnp.float32)
     assert r["errors"] == 0, f"Re {re}: error bits {r['errors']}"
     f = wall_factor(re, WIDTH, height=HEIGHT[re], dtype=jnp.float32)
     assert 0.85 < f < 1.0                      # the walls slow the sphere, less in the wider box
