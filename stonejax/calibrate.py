@@ -402,7 +402,8 @@ class LeastSquaresResult(eqx.Module):
     matrix (P, P) (names in sorted order) from the curvature J^T J at the optimum, scaled by
     the residual variance; the cost history (iterations + 1,) (half the sum of squared
     residuals, the start included); the residuals (N,) and Jacobian (N, P) in theta at the
-    optimum; the iterations taken."""
+    optimum; the iterations taken; the values after each accepted iteration {name: (accepted
+    iterations + 1,)}, the start included."""
 
     values: dict
     std: dict
@@ -411,6 +412,7 @@ class LeastSquaresResult(eqx.Module):
     residuals: np.ndarray
     jacobian: np.ndarray
     iterations: int
+    history: dict
 
 
 def least_squares(residuals, init: dict, *, transforms=None, steps: int = 20, damping: float = 1e-2,
@@ -440,6 +442,7 @@ def least_squares(residuals, init: dict, *, transforms=None, steps: int = 20, da
     if not np.all(np.isfinite(r)):
         raise ValueError(f"least_squares: residuals at the start {init} are not finite")
     cost = [0.5 * float(r @ r)]
+    path = [theta]
     lam, it = damping, 0
     J = np.asarray(jac(theta))
     for it in range(1, steps + 1):
@@ -460,6 +463,7 @@ def least_squares(residuals, init: dict, *, transforms=None, steps: int = 20, da
         drop = (cost[-1] - c_new) / cost[-1]
         theta, r = trial, r_new
         cost.append(c_new)
+        path.append(theta)
         J = np.asarray(jac(theta))
         if drop < tol:
             break
@@ -470,8 +474,10 @@ def least_squares(residuals, init: dict, *, transforms=None, steps: int = 20, da
     std_theta = np.sqrt(np.diag(cov))
     corr = cov / np.outer(std_theta, std_theta)
     values = {k: float(v) for k, v in fwd(theta).items()}
+    history = {k: np.asarray([float(fwd(th)[k]) for th in path]) for k in names}
     return LeastSquaresResult(values=values, std={k: float(abs(slope[i]) * std_theta[i]) for i, k in enumerate(names)},
-                              correlation=corr, cost=np.asarray(cost), residuals=r, jacobian=J, iterations=it)
+                              correlation=corr, cost=np.asarray(cost), residuals=r, jacobian=J, iterations=it,
+                              history=history)
 
 
 @functools.lru_cache(maxsize=8)
@@ -535,16 +541,21 @@ def fit_growing_horizon(rollout, state, params, obs: Observations, init: dict, *
     the parameters close enough that the later impacts, whose positions depend on the
     parameters ever more sharply, do not lead the fit into a local minimum. One compiled
     residual and Jacobian serve every stage (the horizon enters as weights). Returns the last
-    stage's ``LeastSquaresResult`` and the values after each stage."""
+    stage's ``LeastSquaresResult``, whose ``cost``, ``history`` and ``iterations`` run over
+    every stage in turn (each stage's cost over its own horizon), and the values after each
+    stage."""
     if not (horizons and all(0 < f <= 1 for f in horizons)):
         raise ValueError(f"horizons = {horizons!r}: fractions in (0, 1] of the observed time span")
     residuals = trajectory_residuals(rollout, state, params, obs, scale)
     t = np.asarray(obs.t, float)
     t0, span = t.min(), np.ptp(t)
-    values, path = dict(init), []
+    values, path, stages = dict(init), [], []
     for f in horizons:
         w = jnp.asarray(t <= t0 + f * span + 1e-12 * span, jnp.result_type(float))
         r = least_squares(residuals, values, steps=steps, transforms=transforms, args=(w,))
         values = r.values
         path.append(dict(values))
-    return r, path
+        stages.append(r)
+    joined = {"cost": np.concatenate([s.cost for s in stages]), "iterations": sum(s.iterations for s in stages),
+              "history": {k: np.concatenate([s.history[k] for s in stages]) for k in r.history}}
+    return LeastSquaresResult(**{**{f.name: getattr(r, f.name) for f in dataclasses.fields(r)}, **joined}), path

@@ -24,7 +24,7 @@ import sys
 import time
 
 TRAJECTORY = "trajectory.csv"
-STATS = "stats.h5"
+STATS = "stats"          # the statistics folder of a cloud run: one HDF5 part per snapshot interval
 RECORD_EVERY = 10       # steps between trajectory records (or the snapshot interval, if it does not divide it)
 
 
@@ -90,13 +90,16 @@ def _read_trajectory(path, t_max):
 
 
 def _write_stats(path, records, meta):
-    """The statistics records of a cloud run (``stats.sample``, joined) to HDF5, crash-safe."""
+    """The statistics records of a cloud run (``stats.sample``) taken since the last part was
+    written, as one part file (``_part(folder, step)``; crash-safe: written, then renamed), so
+    that each snapshot interval writes its own records only; ``read_stats`` joins the parts."""
     import h5py
     import numpy as np
 
     from . import stats
     from .io.hdf5 import atomic_path
     rec = stats.join(records)
+    path.parent.mkdir(exist_ok=True)
     with atomic_path(path) as tmp, h5py.File(tmp, "w") as f:
         for k, v in rec.items():               # arrays as datasets, scalars and the section as attributes
             if k != "section" and np.ndim(v) > 0:
@@ -105,6 +108,40 @@ def _write_stats(path, records, meta):
                 f.attrs[k] = v
         for k, v in meta.items():
             f.attrs[k] = v
+
+
+def _part(folder, step):
+    return pathlib.Path(folder) / f"part_{step:08d}.h5"
+
+
+def _read_part(path):
+    import h5py
+    import numpy as np
+    with h5py.File(path, "r") as f:
+        rec = {k: np.asarray(f[k]) for k in f}
+        rec.update({k: (tuple(v) if k == "section" else v.item() if hasattr(v, "item") else v)
+                    for k, v in f.attrs.items()})
+    return rec
+
+
+def _stats_parts(folder):
+    return sorted(pathlib.Path(folder).glob("part_*.h5"))
+
+
+def _truncate_stats(folder, t_max):
+    """Before a restart at ``t_max``: drop the records after it (those of the abandoned run),
+    part by part (a part that straddles it is rewritten, crash-safe)."""
+    from .stats import SERIES
+    for part in _stats_parts(folder):
+        rec = _read_part(part)
+        keep = rec["t"] <= t_max * (1 + 1e-12)
+        if keep.all():
+            continue
+        if keep.any():
+            meta = {k: rec.pop(k) for k in ("bed_top", "stats_start")}
+            _write_stats(part, [{k: (v[keep] if k in SERIES else v) for k, v in rec.items()}], meta)
+        else:
+            part.unlink()
 
 
 def _write_feed(path, feed, clumps):
@@ -122,20 +159,32 @@ def _write_feed(path, feed, clumps):
 
 
 def read_stats(path, t_max=float("inf")) -> dict:
-    """A cloud run's statistics record (``stats.h5``) up to ``t_max`` [s], as ``stats.sample``
-    returns it, with the run's ``bed_top`` and ``stats_start``."""
-    import h5py
-    import numpy as np
-
-    from .stats import SERIES
-    with h5py.File(path, "r") as f:
-        rec = {k: np.asarray(f[k]) for k in f}
-        rec.update({k: (tuple(v) if k == "section" else v.item() if hasattr(v, "item") else v)
-                    for k, v in f.attrs.items()})
+    """A cloud run's statistics record (the part files in ``path``, a run's ``stats`` folder,
+    or the run folder itself) up to ``t_max`` [s], as ``stats.sample`` returns it, with the
+    run's ``bed_top`` and ``stats_start``."""
+    from . import stats
+    path = pathlib.Path(path)
+    if (path / STATS).is_dir():
+        path = path / STATS
+    parts = _stats_parts(path)
+    if not parts:
+        raise ValueError(f"{path}: no statistics records (part_*.h5)")
+    rec = stats.join(_read_part(p) for p in parts)
     keep = rec["t"] <= t_max * (1 + 1e-12)
-    for k in SERIES:
+    for k in stats.SERIES:
         rec[k] = rec[k][keep]
     return rec
+
+
+def _feed_record(snapshot) -> str:
+    """The feed's host record stored with a fed run's snapshot (``Feed.record``)."""
+    import h5py
+    with h5py.File(snapshot, "r") as f:
+        text = f.attrs.get("feed")
+    if text is None:
+        raise ValueError(f"--restart {snapshot}: the snapshot holds no feed record (written by an older stonejax); "
+                         "run the fed channel whole")
+    return text if isinstance(text, str) else text.decode()
 
 
 def _same_scene(snapshot, spec):
@@ -199,9 +248,6 @@ def run_scene(scene, out, *, overrides=(), steps=None, t_end=None, every=None, r
     traj = out / TRAJECTORY
     rows = []
     feed = run.get("feed")
-    if feed is not None and restart is not None:
-        raise ValueError("--restart: a fed channel cannot restart yet (the feed's record of which stones are in "
-                         "play lives on the host, not in the snapshot); run it whole")
     if restart is not None:
         snap = output.latest() if restart is True else pathlib.Path(restart)
         if snap is None:
@@ -209,9 +255,6 @@ def run_scene(scene, out, *, overrides=(), steps=None, t_end=None, every=None, r
         _same_scene(snap, spec)
         state = read_snapshot(snap, state, expect={"scene": scene_id, "dtype": attrs["dtype"]})
         rows = _read_trajectory(traj, float(state.t))
-    else:
-        rows = _trajectory_rows(state)
-        output.maybe_write(state)
     step = make_step(cfg)
     if feed is not None:
         import dataclasses
@@ -220,7 +263,15 @@ def run_scene(scene, out, *, overrides=(), steps=None, t_end=None, every=None, r
             dp, ds = feed.apply(cfg.stones, params.stones, state.stones, float(state.t))
             return dataclasses.replace(params, stones=dp), dataclasses.replace(state, stones=ds)
 
-        params, state = fed(params, state)
+        if restart is None:
+            params, state = fed(params, state)
+        else:                          # the snapshot was written after that step's feeding: take its record back
+            params = dataclasses.replace(params, stones=dataclasses.replace(
+                params.stones, clumps=feed.restore(_feed_record(snap), params.stones.clumps)))
+    snap_attrs = (lambda: {"feed": feed.record()}) if feed is not None else dict
+    if restart is None:
+        rows = _trajectory_rows(state)
+        output.maybe_write(state, snap_attrs())
     bar = _Progress(total, dt, int(state.step)) if progress else None
     record = math.gcd(every, RECORD_EVERY)          # steps per compiled chunk: a record each
     stop_x = run.get("stop_x")
@@ -228,8 +279,8 @@ def run_scene(scene, out, *, overrides=(), steps=None, t_end=None, every=None, r
     records = []
     if cloud is not None:
         from . import stats
-        if restart is not None and (out / STATS).is_file():
-            records = [read_stats(out / STATS, float(state.t))]
+        if restart is not None:
+            _truncate_stats(out / STATS, float(state.t))
         meta = {"bed_top": cloud["bed_top"], "stats_start": cloud["start"]}
     t0 = time.perf_counter()
     error = stopped = None
@@ -251,9 +302,10 @@ def run_scene(scene, out, *, overrides=(), steps=None, t_end=None, every=None, r
         if feed is not None:
             params, state = fed(params, state)
         if records and int(state.step) % every == 0:
-            _write_stats(out / STATS, records, meta)
+            _write_stats(_part(out / STATS, int(state.step)), records, meta)
+            records = []
         rows += _trajectory_rows(state)
-        output.maybe_write(state)
+        output.maybe_write(state, snap_attrs())
         if bar:
             bar(int(state.step))
         if stop_x is not None and float(jnp.max(state.stones.body.x[:, 0])) > stop_x:
@@ -262,12 +314,12 @@ def run_scene(scene, out, *, overrides=(), steps=None, t_end=None, every=None, r
     wall = time.perf_counter() - t0
     if int(state.step) % every and error is None and int(state.step) > 0:
         from .io import write_snapshot
-        write_snapshot(out / f"snap_{int(state.step):08d}.h5", state, attrs={**output.attrs})
+        write_snapshot(out / f"snap_{int(state.step):08d}.h5", state, attrs={**output.attrs, **snap_attrs()})
         output.write_index(tuple(state.p.shape))
     if rows:
         _write_trajectory(traj, rows)
     if records:
-        _write_stats(out / STATS, records, meta)
+        _write_stats(_part(out / STATS, int(state.step)), records, meta)
     summary = {"scene": attrs["scene_name"], "steps": int(state.step), "t": float(state.t), "dt": dt, "stopped": stopped,
                "wall_s": wall, "errors": int(state.errors), "error": error, "platform": attrs["platform"],
                "dtype": attrs["dtype"], "cells": list(cfg.shape)}
@@ -302,7 +354,7 @@ def plot_run(folder):
     png = folder / "trajectory.png"
     trajectory_png(png, rows[:, 0], rows[:, 1].astype(int), rows[:, 2:5])
     written = [png]
-    if (folder / STATS).is_file():                  # a cloud run: the profiles of Figures 14-20
+    if _stats_parts(folder / STATS):                # a cloud run: the profiles of Figures 14-20
         from . import stats
         from .io.plot import profiles_png
         rec = read_stats(folder / STATS)

@@ -238,6 +238,33 @@ def test_coupled_gradients_equal_finite_differences():
     assert gE == pytest.approx(fd_E, rel=1e-2)
 
 
+@pytest.mark.slow
+def test_water_twin_recovers_h_and_E():
+    """The twin in water (``scenes.bounce.WATER_TWIN``: 16 x 6 x 18 cells, 450 fluid steps of
+    1 ms with 5 DEM substeps each, a record every step): observations made with h = 0.2 and
+    E = 1e7 Pa plus 10 micrometre noise; from h x 2 and E x 0.2, Levenberg-Marquardt over the
+    growing horizon finds h within 2 % and E within 10 % in at most 100 iterations, with the
+    residual at the noise level. Measured for noise seeds 0 / 1 / 2: h +0.2 / +1.4 / -1.0 %,
+    E +2.4 / +2.6 / -0.7 % (the test runs seed 0: 25 iterations over the three horizons, about
+    4 min on one core)."""
+    from stonejax.scenes.bounce import WATER_TWIN
+    b = bouncing_stone("compact", h=0.2, E=1e7, **WATER_TWIN)
+    assert b.config.stones.n_sub > 1
+    n = 450
+    roll = cal.trajectory_rollout(b.step, n, 1, checkpoint=None)
+    t, x, _ = jax.jit(roll)(b.state, b.params)
+    rng = np.random.default_rng(0)
+    obs = cal.Observations(t=np.asarray(t[1:]), stone=np.zeros(n),
+                           x=np.asarray(x[1:, 0]) + 1e-5 * rng.standard_normal((n, 3)))
+    r, path = cal.fit_growing_horizon(roll, b.state, b.params, obs, {"h": 0.4, "E": 2e6}, scale=1e-5)
+    print(f"\nwater twin: h = {r.values['h']:.5f} +- {r.std['h']:.5f}, E = {r.values['E']:.5g} +- {r.std['E']:.3g} Pa, "
+          f"{r.iterations} iterations, cost {r.cost[-1]:.1f} against {1.5 * n:.0f} for the noise")
+    assert r.values["h"] == pytest.approx(0.2, rel=0.02)
+    assert r.values["E"] == pytest.approx(1e7, rel=0.10)
+    assert r.iterations <= 100 and r.history["h"][0] == pytest.approx(0.4)
+    assert r.cost[-1] < 1.5 * (0.5 * 3 * n)
+
+
 # ---------------------------------------------------------------- least squares (Levenberg-Marquardt)
 
 def test_least_squares_recovers_a_damped_oscillation_and_its_standard_errors():

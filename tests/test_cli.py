@@ -98,15 +98,19 @@ CLOUD = ["channel.dx=0.03", "channel.width=0.3", "channel.length=0.6", "run.t_en
 
 @pytest.mark.slow              # about a minute: a channel program of its own to compile
 def test_cloud_run_records_statistics_and_restarts_them_bitwise(tmp_path):
-    """The cloud reach writes one statistics record per 10 steps to stats.h5; a run restarted
-    from its snapshot at step 10 ends with the same records as the uninterrupted run, and
-    ``plot`` draws the profiles."""
+    """The cloud reach writes one statistics record per 10 steps, each snapshot interval's
+    records to a part file of its own (the output grows by the new records only); a run taken
+    to step 30, then restarted from its snapshot at step 10 and run to step 20, ends with the
+    same records as the uninterrupted 20 steps (the abandoned records dropped), and ``plot``
+    draws the profiles."""
     whole, part = tmp_path / "whole", tmp_path / "part"
     kw = dict(overrides=CLOUD, every=10, float32=True, progress=False)
     assert cli.run_scene("stone_cloud_reach", whole, steps=20, **kw)["errors"] == 0
-    cli.run_scene("stone_cloud_reach", part, steps=10, **kw)
-    cli.run_scene("stone_cloud_reach", part, steps=20, restart=True, **kw)
-    a, b = cli.read_stats(whole / "stats.h5"), cli.read_stats(part / "stats.h5")
+    cli.run_scene("stone_cloud_reach", part, steps=30, **kw)
+    assert [p.name for p in sorted((part / "stats").iterdir())] == [f"part_000000{k}0.h5" for k in (1, 2, 3)]
+    assert cli.read_stats(part / "stats")["t"].shape == (3,)                # one record in each part
+    cli.run_scene("stone_cloud_reach", part, steps=20, restart=part / "snap_00000010.h5", **kw)
+    a, b = cli.read_stats(whole), cli.read_stats(part)
     assert a["t"].shape == (2,) and a["x"].shape[1] > 5          # two records of the cloud's stones
     for k in stats.SERIES:
         assert np.array_equal(a[k], b[k]), k
@@ -134,19 +138,33 @@ FED = ["channel.length=1.5", "channel.dx=0.03", "channel.width=0.3", "feed.mass=
        "feed.x_max=0.6", "run.t_end=0.15"]
 
 
-@pytest.mark.slow              # about a minute: a channel program of its own to compile
-def test_fed_channel_feeds_its_mass_and_reports_it(tmp_path, capsys):
+@pytest.mark.slow              # about two minutes: a channel program of its own to compile, run 1.5 times
+def test_fed_channel_feeds_its_mass_reports_it_and_restarts_bitwise(tmp_path):
     """The whole channel with its feed, reduced: water in at x = 0, out downstream, 3 kg of
-    stones fed in 0.1 s at the upstream section; after 0.15 s the fed mass equals 3 kg within
-    one stone, every stone was fed no earlier than its turn, and feed.csv says when."""
-    out = tmp_path / "fed"
-    summary = cli.run_scene("stone_cloud", out, overrides=FED, float32=True, progress=False)
-    assert summary["errors"] == 0
+    stones fed in 0.1 s at the upstream section; after 0.15 s (77 steps) the fed mass equals
+    3 kg within one stone, every stone was fed no earlier than its turn, and feed.csv says
+    when. A run stopped at step 40 (two of the five stones fed) and restarted from its
+    snapshot ends bitwise where the uninterrupted run does: the feed's record travels in the
+    snapshot."""
+    import h5py
+    out, part = tmp_path / "fed", tmp_path / "part"
+    kw = dict(overrides=FED, every=20, float32=True, progress=False)
+    summary = cli.run_scene("stone_cloud", out, **kw)
+    assert summary["errors"] == 0 and summary["steps"] == 77
     rows = np.atleast_2d(np.genfromtxt(out / "feed.csv", delimiter=",", skip_header=1))    # empty: not yet
     mass, fed_at = rows[:, 2], rows[:, 3]
     assert summary["feed"]["fed"] == len(rows) and np.all(np.isfinite(fed_at))
     assert abs(summary["feed"]["fed_mass"] - 3.0) <= mass.max()
     due = (np.cumsum(mass) - mass) / (3.0 / 0.1)                # the schedule: the mass before it at the rate
     assert np.all(fed_at >= due - 1e-9)
-    assert cli.main(["run", "stone_cloud", "--out", str(out), "--restart", *sum((["--set", c] for c in FED), [])]) == 2
-    assert "a fed channel cannot restart" in capsys.readouterr().err
+    first = cli.run_scene("stone_cloud", part, steps=40, **kw)["feed"]
+    assert 0 < first["fed"] < summary["feed"]["fed"]           # the restart has stones still to feed
+    cli.run_scene("stone_cloud", part, restart=True, **kw)
+    for name in ("feed.csv", "trajectory.csv"):
+        assert (part / name).read_bytes() == (out / name).read_bytes(), name
+    with h5py.File(out / "snap_00000077.h5") as a, h5py.File(part / "snap_00000077.h5") as b:
+        names = []
+        a["state"].visit(lambda k: names.append(k) if isinstance(a["state"][k], h5py.Dataset) else None)
+        assert len(names) > 10
+        for k in names:
+            assert np.array_equal(a["state"][k][()], b["state"][k][()], equal_nan=True), k

@@ -67,15 +67,16 @@ class Output:
         snaps = self.snapshots()
         return snaps[-1] if snaps else None
 
-    def maybe_write(self, state):
+    def maybe_write(self, state, attrs=None):
         """Write ``state`` to ``snap_<step>.h5`` where its step is a multiple of ``every``
-        and rewrite the index; returns the snapshot's path, or None where nothing was due."""
+        and rewrite the index; returns the snapshot's path, or None where nothing was due.
+        ``attrs``: attributes of this snapshot alone, beside the folder's."""
         step = int(state.step)
         if step % self.every:
             return None
         self.folder.mkdir(parents=True, exist_ok=True)
         path = self.folder / f"snap_{step:08d}.h5"
-        write_snapshot(path, state, attrs=self.attrs)
+        write_snapshot(path, state, attrs={**self.attrs, **(attrs or {})})
         self.write_index(tuple(state.p.shape))
         return path
 

@@ -15,6 +15,17 @@ import jax.numpy as jnp
 import numpy as np
 
 
+# The water twin of the calibration (``calibrate``, notebooks/calibrate_dem.ipynb): the stone
+# thrown at the bed at 0.8 m/s from 4 cm above it, in 1 ms fluid steps (about six per Hertz
+# contact at E = 1e7 Pa). Released from rest 2 cm above the bed it lands at about 0.25 m/s
+# and stays down, and the landing alone fixes h only to about 11 % for 10 micrometre noise
+# (h and E correlated at 0.99); thrown, with records every 1 ms over 0.45 s, the linearised
+# standard error of h is 0.5 % and that of E 0.9 % (``calibrate.least_squares``' curvature at
+# the truth, measured).
+WATER_TWIN = dict(water=True, d_over_dx=4.0, length=0.16, width=0.06, dt=1e-3, height=0.04,
+                  velocity=(0.4, 0.0, -0.8))
+
+
 @dataclasses.dataclass(frozen=True)
 class Bounce:
     """step(state, params) -> state; the initial state and params; dt [s] of one call."""

@@ -99,6 +99,28 @@ class Feed:
         """Mass [kg] of the stones fed so far."""
         return float(np.sum(np.asarray(clumps.mass)[~np.isnan(self.fed_at)]))
 
+    def record(self) -> str:
+        """The host's record of the feed (insertion sites, when each stone was fed and
+        retired, the insertions delayed, the site generator's state) as JSON, for a snapshot:
+        with ``restore`` a fed run restarts bitwise."""
+        import json
+        return json.dumps({"x": self.x.tolist(), "fed_at": self.fed_at.tolist(), "retired_at": self.retired_at.tolist(),
+                           "delayed": int(self.delayed), "rng": self._rng.bit_generator.state})
+
+    def restore(self, text: str, clumps):
+        """Take back a ``record`` (of this schedule); returns ``clumps`` with the stones in
+        play at that moment unmasked (the fed ones not yet retired)."""
+        import json
+        r = json.loads(text)
+        x = np.asarray(r["x"], float)
+        if x.shape != self.x.shape:
+            raise ValueError(f"feed record: {x.shape[0]} stones, this schedule has {self.x.shape[0]}")
+        self.x, self.delayed = x, int(r["delayed"])
+        self.fed_at, self.retired_at = np.asarray(r["fed_at"], float), np.asarray(r["retired_at"], float)
+        self._rng.bit_generator.state = r["rng"]
+        play = ~np.isnan(self.fed_at) & np.isnan(self.retired_at)
+        return dataclasses.replace(clumps, mask=jnp.asarray(self.masks & play[:, None], clumps.mask.dtype))
+
     def apply(self, config, params, state, t: float):
         """(params, state) with the stones due by ``t`` fed where their site is free and those
         past the outlet retired (host; ``params``/``state`` a ``DEMParams``/``DEMState``).
