@@ -472,7 +472,8 @@ def least_squares(residuals, init: dict, *, transforms=None, steps: int = 20, da
     cov = s2 * np.linalg.pinv(J.T @ J)
     slope = np.asarray(jax.jacfwd(lambda th: jnp.stack([fwd(th)[k] for k in names]))(theta)).diagonal()
     std_theta = np.sqrt(np.diag(cov))
-    corr = cov / np.outer(std_theta, std_theta)
+    with np.errstate(invalid="ignore", divide="ignore"):      # nan where a parameter leaves the residuals alone
+        corr = cov / np.outer(std_theta, std_theta)
     values = {k: float(v) for k, v in fwd(theta).items()}
     history = {k: np.asarray([float(fwd(th)[k]) for th in path]) for k in names}
     return LeastSquaresResult(values=values, std={k: float(abs(slope[i]) * std_theta[i]) for i, k in enumerate(names)},

@@ -8,9 +8,12 @@
 ``run`` advances a scene file (a built-in name or a .toml path; ``stonejax.scenes.files``)
 and writes into DIR: HDF5 snapshots every K steps with the XDMF index ``fields.xdmf``
 (``stonejax.io``), the stones' trajectory ``trajectory.csv`` (``calibrate.load_observations``
-reads it back) and ``run.json`` (steps, wall time, error bits). ``--restart`` continues from
-the newest snapshot in DIR (or the one named) and reproduces the uninterrupted run bitwise
-on the same device and dtype; a snapshot of another scene (or other overrides) is refused.
+reads it back) and ``run.json`` (steps, wall time, error bits); a cloud adds its statistics
+records, one part file per snapshot interval (``stats/part_<step>.h5``, joined by
+``read_stats``), a fed channel ``feed.csv``. ``--restart`` continues from the newest snapshot
+in DIR (or the one named) and reproduces the uninterrupted run bitwise on the same device and
+dtype, a fed channel included (the feed's host record is stored in each snapshot); a snapshot
+of another scene (or other overrides) is refused.
 Bad input (an unknown key, a value of the wrong type or out of range, an output path that is
 a file) is refused with one line naming it, before anything is computed or written.
 """
@@ -132,8 +135,12 @@ def _truncate_stats(folder, t_max):
     """Before a restart at ``t_max``: drop the records after it (those of the abandoned run),
     part by part (a part that straddles it is rewritten, crash-safe)."""
     from .stats import SERIES
-    for part in _stats_parts(folder):
-        rec = _read_part(part)
+    parts = [(p, _read_part(p)) for p in _stats_parts(folder)]
+    last = max((float(rec["t"][-1]) for _, rec in parts), default=None)
+    if last is not None and last < t_max * (1 - 1e-7):
+        raise ValueError(f"--restart: the statistics records in {folder} end at t = {last:.6g} s, before the "
+                         f"snapshot's t = {t_max:.6g} s; restart from a snapshot at or before {last:.6g} s")
+    for part, rec in parts:
         keep = rec["t"] <= t_max * (1 + 1e-12)
         if keep.all():
             continue

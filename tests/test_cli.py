@@ -101,8 +101,9 @@ def test_cloud_run_records_statistics_and_restarts_them_bitwise(tmp_path):
     """The cloud reach writes one statistics record per 10 steps, each snapshot interval's
     records to a part file of its own (the output grows by the new records only); a run taken
     to step 30, then restarted from its snapshot at step 10 and run to step 20, ends with the
-    same records as the uninterrupted 20 steps (the abandoned records dropped), and ``plot``
-    draws the profiles."""
+    same records as the uninterrupted 20 steps (the abandoned records dropped); a restart from
+    the abandoned snapshot at step 30, past the records' end, is refused; and ``plot`` draws
+    the profiles."""
     whole, part = tmp_path / "whole", tmp_path / "part"
     kw = dict(overrides=CLOUD, every=10, float32=True, progress=False)
     assert cli.run_scene("stone_cloud_reach", whole, steps=20, **kw)["errors"] == 0
@@ -114,6 +115,9 @@ def test_cloud_run_records_statistics_and_restarts_them_bitwise(tmp_path):
     assert a["t"].shape == (2,) and a["x"].shape[1] > 5          # two records of the cloud's stones
     for k in stats.SERIES:
         assert np.array_equal(a[k], b[k]), k
+    with pytest.raises(ValueError, match="records in .* end at t"):    # the abandoned snapshot at 30: records end at 20
+        cli.run_scene("stone_cloud_reach", part, steps=40, restart=True, **kw)
+    assert np.array_equal(cli.read_stats(part)["t"], a["t"])
     assert np.all(np.isfinite(a["contact"])) and a["bed_top"] > 0
     pngs = cli.plot_run(whole)
     assert [p.name for p in pngs] == ["trajectory.png", "profiles.png"]
