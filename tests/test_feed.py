@@ -45,13 +45,15 @@ def test_distribution_mass_within_one_stone_and_bad_tables():
         stones_from_distribution([(-0.03, 1.0)], 20.0)
 
 
-def test_fed_mass_follows_the_rate_without_overlaps_and_stones_retire_at_the_outlet():
+def _fed_box():
+    """1.2 kg of stones fed at 10 kg/s into a box with an outlet at x = 0.3 m: the clumps, a
+    fresh feed, the config, the params with every stone hidden, the first state, a jitted
+    advance of 50 substeps and its duration [s]."""
     d, names = stones_from_distribution(TABLE, 1.2, shapes=("compact", "sphere"), seed=0)
     clumps, feed = feed_schedule(d, names, rate=10.0, region=((0.04, 0.2), (0.04, 0.26), (0.22, 0.34)),
                                  velocity=(1.5, 0.0, 0.0), outlet_x=0.3, seed=0)
-    n = len(d)
     r_max = float(np.max(np.asarray(clumps.radii)))
-    cfg = dem.DEMConfig(n_stones=n, capacity=clumps.capacity, lo=(0.0, 0.0, 0.0), hi=(0.6, 0.3, 0.4),
+    cfg = dem.DEMConfig(n_stones=len(d), capacity=clumps.capacity, lo=(0.0, 0.0, 0.0), hi=(0.6, 0.3, 0.4),
                         cell=2.2 * r_max, skin=0.002, max_neighbors=32, cell_capacity=48,
                         walls=tuple(dem.Wall(nrm, off) for nrm, off in (((0, 0, 1), 0.0), ((0, 1, 0), 0.0),
                                                                       ((0, -1, 0), -0.3), ((1, 0, 0), 0.0))))
@@ -62,6 +64,12 @@ def test_fed_mass_follows_the_rate_without_overlaps_and_stones_retire_at_the_out
     params = dataclasses.replace(p_full, clumps=feed.hidden(clumps))
     state = dem.init_state(cfg, params, rigid.init_body(feed.x, q=feed.q))
     advance = jax.jit(lambda s, p: dem.make_dem_step(cfg)(s, p, 50 * dt))     # 50 substeps of dt
+    return clumps, feed, cfg, params, state, advance, 50 * dt
+
+
+def test_fed_mass_follows_the_rate_without_overlaps_and_stones_retire_at_the_outlet():
+    clumps, feed, cfg, params, state, advance, dt = _fed_box()
+    n = np.asarray(clumps.mass).shape[0]
     t, active = 0.0, np.zeros(n, bool)
     masses = np.asarray(clumps.mass)
     while t < 0.25:
@@ -74,13 +82,40 @@ def test_fed_mass_follows_the_rate_without_overlaps_and_stones_retire_at_the_out
         # the fed mass never runs ahead of the rate, and lags it by at most the stones kept waiting
         assert feed.fed_mass(clumps) <= 10.0 * t + masses.max() + 1e-12
         state = advance(state, params)
-        t += 50 * dt
+        t += dt
     assert int(state.errors) == 0
     assert feed.fed_mass(clumps) == pytest.approx(1.2, abs=masses.max())
     assert np.isnan(feed.fed_at).sum() == 0                       # every stone went in
     assert (~np.isnan(feed.retired_at)).sum() >= 1                # and some have left
     gone = ~np.isnan(feed.retired_at)
     assert not np.asarray(params.clumps.mask)[gone].any()        # retired: masked out
+
+
+def test_a_feed_restored_from_its_record_goes_on_bitwise():
+    """The feed's host record (``Feed.record``, stored in a snapshot) taken mid-run and restored
+    into a fresh feed of the same schedule: the stones in play come back unmasked, and the run
+    from there (more stones fed, sites redrawn, some retired) is bitwise the uninterrupted one."""
+    clumps, feed, cfg, params, state, advance, dt = _fed_box()
+
+    def run(feed, params, state, k0, k1):
+        for k in range(k0, k1):
+            params, state = feed.apply(cfg, params, state, k * dt)
+            state = advance(state, params)
+        return params, state
+
+    half = round(0.08 / dt)
+    params, state = run(feed, params, state, 0, half)
+    record, mid = feed.record(), state
+    assert 0 < np.sum(~np.isnan(feed.fed_at)) < len(feed.fed_at)   # stones left to feed
+    p1, s1 = run(feed, params, state, half, 2 * half)
+    _, fresh, _, p0, _, _, _ = _fed_box()
+    p2 = dataclasses.replace(p0, clumps=fresh.restore(record, p0.clumps))
+    assert np.array_equal(np.asarray(p2.clumps.mask), np.asarray(params.clumps.mask))
+    p2, s2 = run(fresh, p2, mid, half, 2 * half)
+    assert (~np.isnan(feed.retired_at)).any() and fresh.record() == feed.record()
+    for a, b in zip(jax.tree_util.tree_leaves(s1), jax.tree_util.tree_leaves(s2)):
+        assert np.array_equal(np.asarray(a), np.asarray(b), equal_nan=True)
+    assert np.array_equal(np.asarray(p1.clumps.mask), np.asarray(p2.clumps.mask))
 
 
 def test_a_stone_out_of_play_is_invisible_to_the_water():
