@@ -20,8 +20,8 @@ import numpy as np
 # contact at E = 1e7 Pa). Released from rest 2 cm above the bed it lands at about 0.25 m/s
 # and stays down, and the landing alone fixes h only to about 11 % for 10 micrometre noise
 # (h and E correlated at 0.99); thrown, with records every 1 ms over 0.45 s, the linearised
-# standard error of h is 0.5 % and that of E 0.9 % (``calibrate.least_squares``' curvature at
-# the truth, measured).
+# standard error of h is 0.5 % and that of E 0.9 % (the curvature J^T J of the residuals at
+# the truth, measured in a box 0.24 m long).
 WATER_TWIN = dict(water=True, d_over_dx=4.0, length=0.16, width=0.06, dt=1e-3, height=0.04,
                   velocity=(0.4, 0.0, -0.8))
 
