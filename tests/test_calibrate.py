@@ -320,6 +320,7 @@ def test_gondret_bounce_fit_reproduces_apex_and_contact_times():
     assert 0.0 < g["h"] < 0.2 and np.isfinite(g["h_std"])
 
 
+@pytest.mark.slow              # the default run keeps the Adam twin; the water twin runs this fit too
 @pytest.mark.parametrize("seed", [0])
 def test_growing_horizon_fit_recovers_h_and_E_for_another_noise_draw(seed):
     """The dry twin from the same start with three other noise draws, where plain Adam can end in

@@ -314,6 +314,7 @@ def test_neutrally_buoyant_sphere_in_shear_turns_at_half_the_shear_rate():
     assert float(jnp.max(jnp.abs(s.stones.body.x - x0))) <= 1e-3 * D
 
 
+@pytest.mark.slow              # 75 s (compiling the gradient); the default run keeps the settling gradient
 def test_position_gradient_in_h_after_an_impact_on_the_bed_in_water():
     """A stone dropped in water onto fixed bed spheres (contacts in DEM substeps inside the
     coupled step): d z / d h after the impact equals a central difference within 1e-4."""

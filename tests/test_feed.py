@@ -108,7 +108,7 @@ def test_a_feed_restored_from_its_record_goes_on_bitwise():
     record, mid = feed.record(), state
     assert 0 < np.sum(~np.isnan(feed.fed_at)) < len(feed.fed_at)   # stones left to feed
     p1, s1 = run(feed, params, state, half, 2 * half)
-    _, fresh, _, p0, _, _, _ = _fed_box()
+    _, fresh, _, p0, _, _, _ = _fed_box()          # a fresh feed and params of the same schedule
     p2 = dataclasses.replace(p0, clumps=fresh.restore(record, p0.clumps))
     assert np.array_equal(np.asarray(p2.clumps.mask), np.asarray(params.clumps.mask))
     p2, s2 = run(fresh, p2, mid, half, 2 * half)

@@ -81,7 +81,7 @@ def richardson_fd(f, x0, h):
     return (4 * d(h / 2) - d(h)) / 3
 
 
-@pytest.mark.parametrize("case", ["walls", "channel"])
+@pytest.mark.parametrize("case", [pytest.param("walls", marks=pytest.mark.slow), "channel"])   # walls: 39 s
 def test_gradient_wrt_density_matches_finite_difference(case):
     n = 16
     kinds = KINDS[case]
