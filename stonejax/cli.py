@@ -278,7 +278,7 @@ def run_scene(scene, out, *, overrides=(), steps=None, t_end=None, every=None, r
     snap_attrs = (lambda: {"feed": feed.record()}) if feed is not None else dict
     if restart is None:
         rows = _trajectory_rows(state)
-        output.maybe_write(state, snap_attrs())
+        output.maybe_write(state, snap_attrs)
     bar = _Progress(total, dt, int(state.step)) if progress else None
     record = math.gcd(every, RECORD_EVERY)          # steps per compiled chunk: a record each
     stop_x = run.get("stop_x")
@@ -312,7 +312,7 @@ def run_scene(scene, out, *, overrides=(), steps=None, t_end=None, every=None, r
             _write_stats(_part(out / STATS, int(state.step)), records, meta)
             records = []
         rows += _trajectory_rows(state)
-        output.maybe_write(state, snap_attrs())
+        output.maybe_write(state, snap_attrs)
         if bar:
             bar(int(state.step))
         if stop_x is not None and float(jnp.max(state.stones.body.x[:, 0])) > stop_x:

@@ -70,10 +70,12 @@ class Output:
     def maybe_write(self, state, attrs=None):
         """Write ``state`` to ``snap_<step>.h5`` where its step is a multiple of ``every``
         and rewrite the index; returns the snapshot's path, or None where nothing was due.
-        ``attrs``: attributes of this snapshot alone, beside the folder's."""
+        ``attrs``: attributes of this snapshot alone, beside the folder's: a dict, or a function
+        returning one, called only when a snapshot is due."""
         step = int(state.step)
         if step % self.every:
             return None
+        attrs = attrs() if callable(attrs) else attrs
         self.folder.mkdir(parents=True, exist_ok=True)
         path = self.folder / f"snap_{step:08d}.h5"
         write_snapshot(path, state, attrs={**self.attrs, **(attrs or {})})
