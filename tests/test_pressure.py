@@ -1,12 +1,15 @@
 """SMAC projection (P) with variable density: divergence, solver agreement, multigrid
-convergence independent of the grid, and implicit gradients."""
+convergence independent of the grid and of the channel's length, the coarse operators
+against P^T A P, and implicit gradients."""
 import jax
 import jax.numpy as jnp
+import numpy as np
 import pytest
 
 import stonejax as sj
 from stonejax.boundaries import apply_velocity_bc
-from stonejax.fluid.pressure import project
+from stonejax.fluid.pressure import (PoissonOperator, _prolong_cells, _restrict_cells,
+                                     _restrict_faces, coarsen_shape, level_shapes, project)
 from stonejax.ops import cell_to_faces, divergence
 
 P, W = ("periodic", "periodic"), ("no_slip", "no_slip")
@@ -56,6 +59,69 @@ def test_multigrid_iterations_grow_at_most_two_from_32_to_64():
             its[case, n] = int(st.iterations)
         print(f"{case}: MG-PCG iterations to 1e-8: 32^3 {its[case, 32]}, 64^3 {its[case, 64]}")
         assert its[case, 64] - its[case, 32] <= 2
+
+
+def _dense(apply, shape):
+    """The matrix of a linear map on cell fields of ``shape``, column by column."""
+    n = int(np.prod(shape))
+    cols = jax.vmap(lambda e: apply(e.reshape(shape)).ravel())(jnp.eye(n))
+    return np.asarray(cols).T
+
+
+@pytest.mark.parametrize("case", sorted(KINDS))
+def test_coarse_operator_is_the_halved_galerkin_product_on_odd_grids(case):
+    """On an odd grid (5, 3, 7) the coarse operator of each axis's faces equals P^T A_d P,
+    halved where that axis coarsens, for piecewise-constant P with an unpaired end cell."""
+    kinds, fine = KINDS[case], (5, 3, 7)
+    coarse = coarsen_shape(fine)
+    assert coarse == (3, 2, 4)
+    rho = jnp.exp(jax.random.normal(jax.random.PRNGKey(3), fine))
+    beta = tuple(1.0 / r for r in cell_to_faces(rho, kinds))
+    P = _dense(lambda e: _prolong_cells(e, fine, coarse), coarse)
+    R = _dense(lambda r: _restrict_cells(r, fine, coarse), fine)
+    np.testing.assert_array_equal(R, P.T)  # restriction is the transpose of prolongation
+    assert np.all(P.sum(axis=1) == 1.0)  # every fine cell lies in one aggregate
+    for d in range(3):
+        only = tuple(beta[a] if a == d else 0.0 * beta[a] for a in range(3))
+        A = _dense(PoissonOperator.from_faces(only, 0.1, kinds, fine), fine)
+        cb = tuple(_restrict_faces(only[a], fine, coarse, kinds, a) for a in range(3))
+        Ac = _dense(PoissonOperator.from_faces(cb, 0.1, kinds, coarse), coarse)
+        np.testing.assert_allclose(Ac, 0.5 * P.T @ A @ P, rtol=1e-13, atol=1e-12)
+        assert np.abs(Ac).max() > 0
+
+
+def test_level_shapes_keep_coarse_cells_within_aspect_two():
+    # the paper's channel at 0.01 m cells: odd axes coarsen, and the long axis goes on alone
+    # once the others are one cell thick
+    shapes = level_shapes((3800, 100, 38))
+    assert shapes[:4] == [(3800, 100, 38), (1900, 50, 19), (950, 25, 10), (475, 13, 5)]
+    assert shapes[-1] == (8, 1, 1)
+    for s in shapes:
+        widths = [f / n for f, n in zip(shapes[0], s) if n > 1]
+        assert max(widths) <= 2.2 * min(widths), s
+    assert level_shapes((8, 8, 8), levels=5) == [(8, 8, 8), (4, 4, 4), (2, 2, 2)]
+
+
+def test_multigrid_iterations_do_not_grow_with_an_odd_channel_length():
+    """A water layer under air (density ratio 830) in channels of 120 to 475 cells, 10 x 10
+    across: the iterations to 1e-8 stay within 2 of each other (10, 11, 11). Coarsening only
+    the even axes stopped at 15 x 5 x 5, 237 x 5 x 5 and 475 x 5 x 5 and took 21, 66 and
+    118."""
+    kinds = KINDS["channel"]
+    its = {}
+    for nx in (120, 237, 475):
+        shape = (nx, 10, 10)
+        cfg = sj.Config(shape, boundaries=kinds, pressure_solver=sj.MGPCG(rtol=1e-8), solid_field=True)
+        u = tuple(jax.random.normal(jax.random.PRNGKey(c), cfg.face_shape(c)) for c in range(3))
+        u = apply_velocity_bc(u, kinds, {"x-": jnp.ones(shape[1:])})
+        z = (jnp.arange(shape[2]) + 0.5) / shape[2]
+        rho = jnp.broadcast_to(jnp.where(z < 0.6, 1000.0, 1.2), shape)
+        beta = tuple(1.0 / r for r in cell_to_faces(rho, kinds))
+        _, _, st = jax.jit(lambda u, b: project(cfg.pressure_solver, u, b, kinds, 0.01, 0.001))(u, beta)
+        assert bool(st.converged)
+        its[nx] = int(st.iterations)
+    print("MG-PCG iterations to 1e-8 against the channel's length in cells:", its)
+    assert max(its.values()) - min(its.values()) <= 2 and max(its.values()) <= 20
 
 
 def test_solvers_agree():

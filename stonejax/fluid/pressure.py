@@ -15,11 +15,12 @@ Solvers are small immutable modules with one interface,
 ``solver.solve(op, b) -> (x, SolveStats)``, for ``A x = b`` with the symmetric positive
 (semi-)definite A = -div(beta grad):
 
-``MGPCG``       conjugate gradient preconditioned by one geometric multigrid V-cycle
-                (cell-centred, factor-two coarsening of every axis that allows it, face
-                coefficients averaged to the coarse faces, damped-Jacobi smoothing,
-                piecewise-constant transfer). The default; grid-independent iteration
-                counts for density ratios of 1000 and more.
+``MGPCG``       conjugate gradient preconditioned by one multigrid V-cycle (cell-centred
+                pairwise aggregation, odd axes included, of the axes whose cells are not
+                already twice as wide as the narrowest; Galerkin face sums on the coarse
+                faces; damped-Jacobi smoothing; piecewise-constant transfer). The
+                default; grid-independent iteration counts for density ratios of 1000 and
+                more, and for long channels of odd cell counts.
 ``JacobiPCG``   conjugate gradient preconditioned by the diagonal.
 ``FFTSolve``    exact solve by discrete Fourier transform; constant density, periodic box.
 
@@ -194,56 +195,92 @@ class JacobiPCG(PressureSolver):
         return pcg(op, b, lambda r: inv * r, self.rtol, self.atol, self.max_iter)
 
 
-def coarsen_shape(shape):
-    """Halve every axis that is even and at least 4 cells; None when nothing can be halved."""
-    new = tuple(n // 2 if (n % 2 == 0 and n >= 4) else n for n in shape)
-    return None if new == tuple(shape) else new
+def coarsen_shape(shape, fine=None):
+    """The next coarser grid of the hierarchy, or None when none is worth building.
+
+    An axis of n >= 2 cells coarsens to ceil(n/2): cells pair up, and an odd axis ends in one
+    unpaired cell. An axis coarsens only while its mean cell width (``fine[a] / shape[a]``
+    fine cells) is under twice that of the narrowest axis of two or more cells, so coarse
+    cells keep an aspect ratio of about 2 at most: point-Jacobi smoothing fails on long thin
+    cells. An axis of one cell couples nothing and leaves the comparison. No level has a
+    single cell.
+    """
+    shape = tuple(shape)
+    fine = shape if fine is None else tuple(fine)
+    width = [f / n for f, n in zip(fine, shape)]
+    live = [a for a in range(3) if shape[a] >= 2]
+    if not live:
+        return None
+    hmin = min(width[a] for a in live)
+    new = tuple(-(-n // 2) if (a in live and width[a] < 2 * hmin) else n for a, n in enumerate(shape))
+    return None if int(np.prod(new)) < 2 else new
 
 
-def level_shapes(shape, levels=None, coarsest=4):
-    """Grid shapes of the multigrid hierarchy, fine to coarse."""
+def level_shapes(shape, levels=None, coarsest=8):
+    """Grid shapes of the multigrid hierarchy, fine to coarse: ``levels`` of them, or with
+    None as many as it takes to reach ``coarsest`` cells or fewer."""
+    def wanted():
+        if levels is not None:
+            return len(shapes) < levels
+        return int(np.prod(shapes[-1])) > coarsest
+
     shapes = [tuple(shape)]
-    while levels is None or len(shapes) < levels:
-        if levels is None and max(shapes[-1]) <= coarsest:
-            break
-        nxt = coarsen_shape(shapes[-1])
+    while wanted():
+        nxt = coarsen_shape(shapes[-1], shape)
         if nxt is None:
             break
         shapes.append(nxt)
     return shapes
 
 
+def _pair_sum(x, n, axis):
+    """Sum neighbouring pairs along ``axis`` (length n; an odd end cell is its own pair)."""
+    if n % 2:
+        pad = [(0, 0)] * x.ndim
+        pad[axis] = (0, 1)
+        x = jnp.pad(x, pad)
+    s = list(x.shape)
+    s[axis:axis + 1] = [s[axis] // 2, 2]
+    return x.reshape(s).sum(axis=axis + 1)
+
+
 def _restrict_faces(beta, fine, coarse, kinds, d):
-    """Coarse face coefficients of axis d: the fine faces on the coarse face, averaged."""
+    """Coarse face coefficients of axis d, the Galerkin sums of the fine ones.
+
+    P^T A P for piecewise-constant P couples two coarse cells by the sum of the fine face
+    coefficients between them; faces normal to a coarsened axis are then halved. For a
+    uniform hierarchy this is exactly the classical cell-centred geometric operator (face
+    coefficients averaged, spacing doubled) up to the aggregate volume, which cancels in
+    the V-cycle, and it extends to odd axes and unequal aggregates unchanged.
+    """
     b = jnp.broadcast_to(beta, _face_shape(fine, kinds, d))
     for a in range(3):
-        if coarse[a] == fine[a]:
+        n = fine[a]
+        if coarse[a] == n:
             continue
-        if a == d:  # coarse face M coincides with fine face 2M
+        if a == d:  # coarse face M is fine face 2M; a non-periodic odd axis adds its last face
+            last = jax.lax.slice_in_dim(b, n, n + 1, axis=a) if kinds[a][0] != PERIODIC and n % 2 else None
             b = jax.lax.slice_in_dim(b, 0, b.shape[a], stride=2, axis=a)
+            if last is not None:
+                b = jnp.concatenate([b, last], axis=a)
         else:
-            s = list(b.shape)
-            s[a:a + 1] = [coarse[a], 2]
-            b = b.reshape(s).mean(axis=a + 1)
-    return b
+            b = _pair_sum(b, n, a)
+    return 0.5 * b if coarse[d] != fine[d] else b
 
 
 def _restrict_cells(r, fine, coarse):
-    s = []
-    axes = []
+    """P^T r: the residual summed over each aggregate."""
     for a in range(3):
-        if coarse[a] == fine[a]:
-            s.append(fine[a])
-        else:
-            s += [coarse[a], 2]
-            axes.append(len(s) - 1)
-    return r.reshape(s).mean(axis=tuple(axes))
+        if coarse[a] != fine[a]:
+            r = _pair_sum(r, fine[a], a)
+    return r
 
 
 def _prolong_cells(e, fine, coarse):
+    """P e: each coarse value copied to the fine cells of its aggregate."""
     for a in range(3):
         if coarse[a] != fine[a]:
-            e = jnp.repeat(e, 2, axis=a)
+            e = jax.lax.slice_in_dim(jnp.repeat(e, 2, axis=a), 0, fine[a], axis=a)
     return e
 
 
@@ -253,8 +290,7 @@ class MGPCG(PressureSolver):
     Fields:
       rtol, atol: stop at ||r|| <= max(rtol ||b||, atol).
       max_iter: most CG iterations.
-      levels: number of grid levels; None chooses as many as the grid allows down to
-        about 4 cells per axis.
+      levels: number of grid levels; None coarsens until the coarsest has 8 cells or fewer.
       n_smooth: damped-Jacobi sweeps before and after the coarse correction.
       n_coarse: sweeps on the coarsest level.
       omega: Jacobi damping.
@@ -281,19 +317,17 @@ class MGPCG(PressureSolver):
         if got < self.levels:
             raise ValueError(
                 f"MGPCG.levels = {self.levels} is too deep for the grid {tuple(shape)}: it can "
-                f"be coarsened to at most {got} levels (an axis halves only while it is even "
-                f"and at least 4 cells); valid range 1..{got}, or None")
+                f"be coarsened to at most {got} levels (down to 2 cells); valid range 1..{got}, "
+                f"or None")
 
     def hierarchy(self, op):
+        """The operator on every level. All levels keep the fine spacing and carry the
+        Galerkin face sums in beta, so restriction is a plain sum over each aggregate."""
         ops = [op]
         for coarse in level_shapes(op.shape, self.levels)[1:]:
             f = ops[-1]
             beta = tuple(_restrict_faces(f.beta[d], f.shape, coarse, f.kinds, d) for d in range(3))
-            # anisotropic semi-coarsening keeps dx per level isotropic only when all axes
-            # halve; an axis that does not halve keeps its spacing through beta scaling
-            scale = tuple((2.0 if coarse[d] != f.shape[d] else 1.0) for d in range(3))
-            beta = tuple(b * (2.0 / s) ** 2 for b, s in zip(beta, scale))
-            ops.append(PoissonOperator.from_faces(beta, f.dx * 2.0, f.kinds, coarse))
+            ops.append(PoissonOperator.from_faces(beta, f.dx, f.kinds, coarse))
         return ops
 
     def solve(self, op, b):
