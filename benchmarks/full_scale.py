@@ -8,7 +8,8 @@ step needs, on the device the script runs on) and its count of the bytes a step 
 writes (each loop body, such as the pressure solve's, counted once: a lower bound, from which
 a memory-bandwidth bound on the step's time follows); the compile time of a jitted scan of
 ``--steps`` steps apart from its run time; the time per step and the projected wall time of
-the file's whole run (time per step x steps, the feed's host work between chunks left out).
+the file's whole run (time per step x steps, the feed's host work between chunks left out);
+the error bits after the run and the last pressure solve's iterations and residual.
 ``--compile-only`` stops after the buffer assignment (no step is run).
 
 Run:  python benchmarks/full_scale.py [--scene stone_cloud_reach] [--steps 5] [--compile-only]
@@ -65,7 +66,9 @@ def measure(scene, steps, overrides=(), compile_only=False):
     row.update({"steps": steps, "compile_s": round(compile_s, 1), "run_s": round(wall, 2),
                 "ms_per_step": round(1e3 * per, 1),
                 "mcell_steps_per_s": round(row["mcells"] * steps / wall, 3),
-                "projected_run_h": round(per * run["steps"] / 3600, 2), "errors": int(out.errors)})
+                "projected_run_h": round(per * run["steps"] / 3600, 2), "errors": int(out.errors),
+                "last_solve_iterations": int(out.solve_iterations),
+                "last_solve_residual": float(out.solve_residual)})
     return row
 
 

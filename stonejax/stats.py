@@ -41,12 +41,16 @@ def track(step, state, params, n_steps: int):
     if not (isinstance(n_steps, int) and n_steps >= 1):
         raise ValueError(f"n_steps = {n_steps!r}: must be an integer >= 1")
 
-    def body(s, _):
-        s = step(s, params)
-        touching = jnp.any(s.stones.force != 0, axis=-1)
-        return s, (s.t, s.stones.body.x, touching)
+    def run(s, p):
+        def body(s, _):
+            s = step(s, p)
+            touching = jnp.any(s.stones.force != 0, axis=-1)
+            return s, (s.t, s.stones.body.x, touching)
 
-    final, (t, x, touching) = jax.jit(lambda s: jax.lax.scan(body, s, None, length=n_steps))(state)
+        return jax.lax.scan(body, s, None, length=n_steps)
+
+    # params an argument, not a constant: XLA would fold a scene's tables into the program
+    final, (t, x, touching) = jax.jit(run)(state, params)
     return final, np.asarray(t), np.asarray(x), np.asarray(touching)
 
 
