@@ -7,7 +7,7 @@ each for the compact stone). One bed is not enough: an earlier build's test on b
 the sphere more saltations, and over four beds the order of the spreads differs on one.
 Saltations are counted as the issue states them (bed contacts lost and regained, flights of at
 least two records); the hops whose centre rises 0.2 D or more above take-off and landing are
-printed beside them (slow, about 40 minutes on one core)."""
+printed beside them (slow, about 25 minutes on one core)."""
 import jax.numpy as jnp
 import numpy as np
 import pytest
