@@ -183,6 +183,26 @@ def read_stats(path, t_max=float("inf")) -> dict:
     return rec
 
 
+MAX_REGROW = 8          # enlargements of the neighbour lists a run may make (by 1.5 each)
+
+
+def _regrow(cfg, params, state):
+    """The config with the DEM's list capacities enlarged and the state re-listed in them
+    (``stones.dem.regrow``), after a neighbour-list overflow."""
+    import dataclasses
+
+    from .stones import dem
+    dcfg, ds = dem.regrow(cfg.stones, params.stones, state.stones)
+    return dataclasses.replace(cfg, stones=dcfg), dataclasses.replace(state, stones=ds)
+
+
+def _snapshot_grown(snapshot) -> int:
+    """How many times the run had enlarged its neighbour lists when it wrote ``snapshot``."""
+    import h5py
+    with h5py.File(snapshot, "r") as f:
+        return int(f.attrs.get("dem_grown", 0))
+
+
 def _feed_record(snapshot) -> str:
     """The feed's host record stored with a fed run's snapshot (``Feed.record``)."""
     import h5py
@@ -225,7 +245,7 @@ def run_scene(scene, out, *, overrides=(), steps=None, t_end=None, every=None, r
     import jax.numpy as jnp
     import numpy as np
 
-    from .errors import SimulationError
+    from .errors import NEIGHBOR_OVERFLOW, SimulationError
     from .io import Output, read_snapshot
     from .rollout import rollout
     from .scenes import files
@@ -255,11 +275,15 @@ def run_scene(scene, out, *, overrides=(), steps=None, t_end=None, every=None, r
     traj = out / TRAJECTORY
     rows = []
     feed = run.get("feed")
+    grown = 0                                   # times the DEM's neighbour lists were enlarged
     if restart is not None:
         snap = output.latest() if restart is True else pathlib.Path(restart)
         if snap is None:
             raise ValueError(f"--restart: no snapshot in {out}")
         _same_scene(snap, spec)
+        for _ in range(_snapshot_grown(snap)):   # the snapshot's lists have the enlarged shapes
+            cfg, state = _regrow(cfg, params, state)
+            grown += 1
         state = read_snapshot(snap, state, expect={"scene": scene_id, "dtype": attrs["dtype"]})
         rows = _read_trajectory(traj, float(state.t))
     step = make_step(cfg)
@@ -275,7 +299,8 @@ def run_scene(scene, out, *, overrides=(), steps=None, t_end=None, every=None, r
         else:                          # the snapshot was written after that step's feeding: take its record back
             params = dataclasses.replace(params, stones=dataclasses.replace(
                 params.stones, clumps=feed.restore(_feed_record(snap), params.stones.clumps)))
-    snap_attrs = (lambda: {"feed": feed.record()}) if feed is not None else dict
+    def snap_attrs():
+        return {"dem_grown": grown, **({"feed": feed.record()} if feed is not None else {})}
     if restart is None:
         rows = _trajectory_rows(state)
         output.maybe_write(state, snap_attrs)
@@ -303,6 +328,11 @@ def run_scene(scene, out, *, overrides=(), steps=None, t_end=None, every=None, r
                 state = new
                 records.append(rec)
         except SimulationError as e:
+            if e.bits == NEIGHBOR_OVERFLOW and grown < MAX_REGROW:   # enlarge the lists, rerun the chunk
+                cfg, state = _regrow(cfg, params, state)
+                step = make_step(cfg)
+                grown += 1
+                continue
             error = str(e)
             break
         if feed is not None:
@@ -327,6 +357,10 @@ def run_scene(scene, out, *, overrides=(), steps=None, t_end=None, every=None, r
     summary = {"scene": attrs["scene_name"], "steps": int(state.step), "t": float(state.t), "dt": dt, "stopped": stopped,
                "wall_s": wall, "errors": int(state.errors), "error": error, "platform": attrs["platform"],
                "dtype": attrs["dtype"], "cells": list(cfg.shape)}
+    if cfg.stones is not None:
+        d = cfg.stones
+        summary["dem_lists"] = {"grown": grown, "max_neighbors": d.max_neighbors, "bed_neighbors": d.bed_neighbors,
+                                "cell_capacity": d.cell_capacity}
     if feed is not None:
         _write_feed(out / "feed.csv", feed, params.stones.clumps)
         m = np.asarray(params.stones.clumps.mass, float)

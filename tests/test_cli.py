@@ -172,3 +172,42 @@ def test_fed_channel_feeds_its_mass_reports_it_and_restarts_bitwise(tmp_path):
         assert len(names) > 10
         for k in names:
             assert np.array_equal(a["state"][k][()], b["state"][k][()], equal_nan=True), k
+
+
+@pytest.mark.slow              # about four minutes: three runs, each compiling the enlarged lists
+def test_fed_channel_enlarges_overflowing_lists_and_restarts_bitwise(tmp_path, monkeypatch):
+    """The fed channel built with neighbour lists too small for its stones: the overflow
+    bit stops a chunk, the run enlarges the lists (by 1.5, ``stones.dem.regrow``), reruns the
+    chunk and goes on with the fed mass unchanged. The count of enlargements is stored in each
+    snapshot, so a restart from one written after them builds lists of the same shapes and
+    ends bitwise where the uninterrupted run does."""
+    import h5py
+
+    from stonejax.scenes import channel
+    fed_channel = channel.fed_channel
+    monkeypatch.setattr(channel, "fed_channel", lambda **kw: fed_channel(**{**kw, "capacities": (8, 4, 8)}))
+    out, part = tmp_path / "fed", tmp_path / "part"
+    kw = dict(overrides=FED, every=10, float32=True, progress=False)
+    summary = cli.run_scene("stone_cloud", out, **kw)
+    print("\nlists:", summary["dem_lists"], "feed:", summary["feed"])
+    assert summary["errors"] == 0 and summary["steps"] == 77 and summary["error"] is None
+    assert summary["dem_lists"]["grown"] >= 1
+    assert summary["dem_lists"]["bed_neighbors"] > 4 and summary["dem_lists"]["max_neighbors"] > 8
+    assert abs(summary["feed"]["fed_mass"] - 3.0) <= 1.0 and summary["feed"]["fed"] == 5
+    grown = {}
+    for snap in sorted(out.glob("snap_*.h5")):
+        with h5py.File(snap) as f:
+            grown[int(f.attrs["step"])] = int(f.attrs["dem_grown"])
+    after = min(k for k, g in grown.items() if g >= 1)       # the first snapshot with enlarged lists
+    print("enlargements by snapshot:", grown)
+    assert after < 77                                      # the restart has to enlarge its lists too
+    cli.run_scene("stone_cloud", part, steps=after, **kw)
+    again = cli.run_scene("stone_cloud", part, restart=True, **kw)
+    assert again["dem_lists"] == summary["dem_lists"]
+    for name in ("feed.csv", "trajectory.csv"):
+        assert (part / name).read_bytes() == (out / name).read_bytes(), name
+    with h5py.File(out / "snap_00000077.h5") as a, h5py.File(part / "snap_00000077.h5") as b:
+        names = []
+        a["state"].visit(lambda k: names.append(k) if isinstance(a["state"][k], h5py.Dataset) else None)
+        for k in names:
+            assert np.array_equal(a["state"][k][()], b["state"][k][()], equal_nan=True), k
