@@ -37,8 +37,8 @@ _MESSAGES = {
              "raise DEMConfig.n_sub (stones.dem.substeps_for gives the count) or lower E"),
     NEIGHBOR_OVERFLOW: ("neighbour list overflow (more partners than DEMConfig.max_neighbors or "
                         "bed_neighbors, or more spheres in a cell than cell_capacity)",
-                        "stones.dem.run grows the capacities and reruns the chunk; or size them with "
-                        "stones.dem.fit_config"),
+                        "stones.dem.run and stonejax run grow the capacities and rerun the chunk (up to 8 "
+                        "times); or size them with stones.dem.fit_config"),
     STONE_LEFT_DOMAIN: ("a stone left the domain", "enlarge the domain or retire stones at the outlet"),
     LIGHT_STONE: ("a stone lighter than Coupling.min_density_ratio times the water: the explicit fluid "
                   "force makes its velocity oscillate after release (README, light stones)",
