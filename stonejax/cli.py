@@ -183,16 +183,16 @@ def read_stats(path, t_max=float("inf")) -> dict:
     return rec
 
 
-MAX_REGROW = 8          # enlargements of the neighbour lists a run may make (by 1.5 each)
-
-
-def _regrow(cfg, params, state):
-    """The config with the DEM's list capacities enlarged and the state re-listed in them
-    (``stones.dem.regrow``), after a neighbour-list overflow."""
+def _regrow(cfg, params, state, times=1):
+    """The config with the DEM's list capacities enlarged ``times`` times and the state
+    re-listed once in them (``stones.dem.regrow``), after a neighbour-list overflow."""
     import dataclasses
 
     from .stones import dem
-    dcfg, ds = dem.regrow(cfg.stones, params.stones, state.stones)
+    dcfg = cfg.stones
+    for _ in range(times - 1):
+        dcfg = dcfg.grown()
+    dcfg, ds = dem.regrow(dcfg, params.stones, state.stones)
     return dataclasses.replace(cfg, stones=dcfg), dataclasses.replace(state, stones=ds)
 
 
@@ -248,6 +248,7 @@ def run_scene(scene, out, *, overrides=(), steps=None, t_end=None, every=None, r
     from .errors import NEIGHBOR_OVERFLOW, SimulationError
     from .io import Output, read_snapshot
     from .rollout import rollout
+    from .stones.dem import MAX_REGROW
     from .scenes import files
     from .step import make_step
 
@@ -281,9 +282,9 @@ def run_scene(scene, out, *, overrides=(), steps=None, t_end=None, every=None, r
         if snap is None:
             raise ValueError(f"--restart: no snapshot in {out}")
         _same_scene(snap, spec)
-        for _ in range(_snapshot_grown(snap)):   # the snapshot's lists have the enlarged shapes
-            cfg, state = _regrow(cfg, params, state)
-            grown += 1
+        grown = _snapshot_grown(snap)
+        if grown:                                # the snapshot's lists have the enlarged shapes
+            cfg, state = _regrow(cfg, params, state, grown)
         state = read_snapshot(snap, state, expect={"scene": scene_id, "dtype": attrs["dtype"]})
         rows = _read_trajectory(traj, float(state.t))
     step = make_step(cfg)

@@ -542,6 +542,9 @@ def _chunk(config, state, params, dt, n_calls):
     return jax.lax.scan(body, state, None, length=n_calls)[0]
 
 
+MAX_REGROW = 8          # enlargements of the lists a run may make after overflows
+
+
 def regrow(config: DEMConfig, params: DEMParams, state: DEMState, factor: float = 1.5):
     """A larger config and the state re-listed in it (springs carried by partner id)."""
     new = config.grown(factor)
@@ -550,7 +553,7 @@ def regrow(config: DEMConfig, params: DEMParams, state: DEMState, factor: float 
 
 
 def run(config: DEMConfig, state: DEMState, params: DEMParams, dt, n_calls: int, *, chunk: int = 100,
-        callback=None, max_regrow: int = 8):
+        callback=None, max_regrow: int = MAX_REGROW):
     """Advance ``n_calls`` calls of ``n_sub`` substeps each in jitted chunks, checking the
     error bits after every chunk. On a neighbour overflow the capacities grow, the chunk's
     starting state is re-listed and the chunk is rerun. Returns (config, state): the config
