@@ -294,8 +294,8 @@ def blend(u_star, faces, rho_s, rho_fluid_faces, relax=None):
     the exchange per second does not depend on dt, and the water reaches into the diffuse layer a
     fixed part of a cell, about sqrt(c) dx: c places the surface where it acts (calibrated on
     the settling sphere, README). A fully solid face (k = 0) stays rigid. Where the flow
-    crosses a cell faster than tau (U tau / dx above ``Coupling.max_merge_cells``) the surface
-    turns porous and the step sets the POROUS_STONE bit."""
+    crosses a cell faster than tau (``slip_speed`` tau / dx above ``Coupling.max_merge_cells``)
+    the surface turns porous and the step sets the POROUS_STONE bit."""
     u, q = [], []
     for c in range(3):
         a_f, mom = faces[c][:2]
@@ -315,6 +315,22 @@ def blend(u_star, faces, rho_s, rho_fluid_faces, relax=None):
         u.append(u_star[c] - theta * (1.0 - keep) * jnp.where(solid, slip, 0.0))
         q.append(theta * keep)
     return tuple(u), tuple(q)
+
+
+def slip_speed(u_star, faces):
+    """The largest speed [m/s] of the predicted flow relative to the rigid velocity on the
+    partly solid faces (0 < a_f < 1), where the relaxed merge of ``blend`` acts: sqrt of the
+    sum over the axes of each component's largest |u* - U_s|, an upper bound of the slip's
+    magnitude at any face. The water crosses |u* - U_s| tau / dx cells of the diffuse surface
+    in the merge's time tau (the step's POROUS_STONE check). Relative to the stone, so a stone
+    carried with the flow is not porous however fast both move."""
+    top = []
+    for c in range(3):
+        a_f, mom = faces[c][:2]
+        part = (a_f > 0) & (a_f < 1)
+        slip = u_star[c] - mom / jnp.where(part, a_f, 1.0)
+        top.append(jnp.max(jnp.where(part, jnp.abs(slip), 0.0)))
+    return jnp.sqrt(sum(t * t for t in top))
 
 
 def _gather(field, kinds, origin, shape):

@@ -43,7 +43,7 @@ _MESSAGES = {
     LIGHT_STONE: ("a stone lighter than Coupling.min_density_ratio times the water: the explicit fluid "
                   "force makes its velocity oscillate after release (README, light stones)",
                   "model it as a heavier stone, or lower Coupling.min_density_ratio knowingly"),
-    POROUS_STONE: ("the flow crosses more than Coupling.max_merge_cells cells in the relaxed merge's time "
+    POROUS_STONE: ("the flow relative to a stone crosses more than Coupling.max_merge_cells cells in the relaxed merge's time "
                    "c dx^2 / nu (c = Coupling.merge_viscous): the stones' diffuse surface turns porous and the "
                    "drag falls (README, settling)",
                    "refine dx, or use the merge (5) once per step (Coupling.merge_viscous = 0)"),

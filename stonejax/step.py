@@ -83,6 +83,7 @@ def make_step(config):
                 u_blend, share = coupling.blend(u_star, faces, params.rho_s, rho_fl_f, relax)
                 u_star = apply_velocity_bc(u_blend, kinds, params.inflow)
                 merged = None if relax is None else (u_star, share)
+                slip = None if relax is None else coupling.slip_speed(u_pred, faces)
         with jax.named_scope("project"):
             beta = tuple(1.0 / r for r in rho_f)
             u, phi, stats = project(config.pressure_solver, u_star, beta, kinds, params.dx, params.dt)
@@ -119,8 +120,8 @@ def make_step(config):
                 density = params.stones.clumps.mass / params.stones.clumps.volume
                 light = jnp.any(density < config.coupling.min_density_ratio * params.rho_l)
                 bits = bits | jnp.where(light, errors.LIGHT_STONE, 0).astype(jnp.int32)
-            if stones and config.coupling.merge_viscous:   # the flow crosses more cells than merge in tau
-                cells = speed * config.coupling.merge_viscous * params.dx * params.rho_l / params.mu_l
+            if stones and config.coupling.merge_viscous:   # the slip crosses more cells than merge in tau
+                cells = slip * config.coupling.merge_viscous * params.dx * params.rho_l / params.mu_l
                 bits = bits | jnp.where(cells > config.coupling.max_merge_cells, errors.POROUS_STONE,
                                         0).astype(jnp.int32)
             first = (state.errors == 0) & (bits != 0)

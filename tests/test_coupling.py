@@ -232,6 +232,27 @@ def test_relaxed_merge_limits_and_rate():
     assert float(ga[2]) == pytest.approx(fd, rel=1e-6)
 
 
+def test_slip_speed_is_relative_to_the_stone_on_partly_solid_faces():
+    """``coupling.slip_speed``, the speed of the POROUS_STONE check: the largest |u* - U_s|
+    over the faces with 0 < a_f < 1 only, combined over the axes as sqrt of the sum of
+    squares, and unchanged when the flow and the stone gain the same velocity (a stone
+    carried by a fast stream is not porous)."""
+    a = jnp.asarray([0.0, 0.2, 0.5, 0.9, 1.0])
+    us = 0.3
+    u0 = jnp.asarray([2.0, -0.2, 0.05, 0.4, 0.7])           # |u* - U_s| = 0.5 / 0.25 / 0.1 inside
+    faces = _faces(a, us)
+    zero = jnp.zeros(5)
+    assert float(coupling.slip_speed((u0, zero, zero), faces)) == pytest.approx(0.5, rel=1e-14)
+    faces2 = [faces[0], (a, a * -0.1), faces[2]]             # y: |0.02 - (-0.1)| = 0.12 at most
+    u1 = jnp.asarray([5.0, 0.02, -0.05, -0.1, 3.0])
+    assert float(coupling.slip_speed((u0, u1, zero), faces2)) == pytest.approx(np.hypot(0.5, 0.12), rel=1e-14)
+    shift = 4.0                                              # flow and stone 4 m/s faster along x
+    moved = [(a, a * (us + shift)), faces[1], faces[2]]
+    assert float(coupling.slip_speed((u0 + shift, zero, zero), moved)) == pytest.approx(0.5, rel=1e-12)
+    # the speed of the flow itself is 4.4 m/s there
+    assert float(jnp.max(jnp.abs((u0 + shift)[1:4]))) > 8 * 0.5
+
+
 def test_bad_stone_input_is_refused():
     with pytest.raises(ValueError, match=r"stone 0: reaches x"):
         _scene(SPHERE, (0.005, 0.06, 0.06))

@@ -28,9 +28,7 @@ def _u_inf(re):
     return r["u_over_usn"] / f
 
 
-@pytest.mark.parametrize("re", [1.0, 10.0, pytest.param(100.0, marks=pytest.mark.xfail(
-    strict=True, reason="the POROUS_STONE bit stops the Re 100 run at step 294 (0.898 U_SN): the flow "
-                        "crosses more than Coupling.max_merge_cells cells in c dx^2 / nu (README, settling)"))])
+@pytest.mark.parametrize("re", [1.0, 10.0, 100.0])
 def test_settling_matches_schiller_naumann(re):
     assert _u_inf(re) == pytest.approx(1.0, abs=0.04)
 
