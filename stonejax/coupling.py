@@ -109,13 +109,15 @@ def _origin(x, dx, w):
     return jnp.floor(x / dx - 0.5 * w + 0.5).astype(jnp.int32)
 
 
-def _indicator(points, centres, radii, mask, h, shift=0.0):
-    """Smooth indicator chi of the union of spheres at ``points`` (..., 3): the smoothstep
-    3 t^2 - 2 t^3 of t = clip(1/2 - phi / h, 0, 1), continuous with its first derivative, so
-    the solid fraction is C1 in the pose (a linear ramp has kinks wherever a sub-cell centre
-    enters or leaves it, and a finite difference across one differs from the gradient)."""
-    d = jnp.linalg.norm(points[..., None, :] - centres, axis=-1) - radii
-    return _ramp(jnp.min(jnp.where(mask, d, jnp.inf), axis=-1) - shift, h)
+def _distance(axes, centres, radii, mask):
+    """Signed distance phi = min_k (|p - c_k| - r_k) [m] to the union of a stone's spheres at
+    the points p of the grid ``axes`` (three coordinate vectors, (m_x, m_y, m_z) points): the
+    squared offsets are formed per axis and summed by broadcasting, so a point costs two adds,
+    a root and a min per sphere (no (m^3, S, 3) array of offsets)."""
+    sq = [(axes[a][:, None] - centres[None, :, a]) ** 2 for a in range(3)]        # (m_a, S)
+    d2 = sq[0][:, None, None, :] + sq[1][None, :, None, :] + sq[2][None, None, :, :]
+    d = jnp.sqrt(d2) - radii
+    return jnp.min(jnp.where(mask, d, jnp.inf), axis=-1)
 
 
 def _ramp(phi, h):
@@ -176,10 +178,12 @@ def stone_windows(coupling: Coupling, body, clumps, dx):
     h = dx / n
 
     def one(o, c, r, m, volume):
-        axes = [(o[a] + sub) * dx for a in range(3)]
-        p = jnp.stack(jnp.meshgrid(*axes, indexing="ij"), axis=-1)        # (wn, wn, wn, 3)
-        chi = _indicator(p, c, r, m, h)
-        a = chi.reshape(w, n, w, n, w, n).mean(axis=(1, 3, 5))
+        # the smooth indicator chi = S(clip(1/2 - phi / h, 0, 1)) of the union of spheres at
+        # the sub-cell centres: the smoothstep S(t) = 3 t^2 - 2 t^3 is continuous with its first
+        # derivative, so a is C1 in the pose (a linear ramp has kinks wherever a sub-cell centre
+        # enters or leaves it, and a finite difference across one differs from the gradient)
+        phi = _distance([(o[a] + sub) * dx for a in range(3)], c, r, m)     # (wn, wn, wn)
+        a = _ramp(phi, h).reshape(w, n, w, n, w, n).mean(axis=(1, 3, 5))
         # the stone's own volume exactly (the one its mass and buoyancy must share): the
         # interface cells take a + lam a (1 - a), which keeps a in [0, 1] and smooth in the pose
         edge = jnp.sum(a * (1.0 - a))
@@ -187,7 +191,7 @@ def stone_windows(coupling: Coupling, body, clumps, dx):
         a = a + jnp.clip(lam, -1.0, 1.0) * a * (1.0 - a)
         if coupling.viscous_shell == 0:
             return a, a
-        grown = _indicator(p, c, r, m, h, shift=coupling.viscous_shell * dx)
+        grown = _ramp(phi - coupling.viscous_shell * dx, h)
         return a, grown.reshape(w, n, w, n, w, n).mean(axis=(1, 3, 5))
 
     cells, shell = jax.vmap(one)(origin, centres, clumps.radii, clumps.mask, clumps.volume)

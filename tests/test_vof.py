@@ -27,6 +27,45 @@ def test_plane_volume_against_sampling():
         assert float(plane_volume(jnp.asarray(m), plane_alpha(jnp.asarray(m), jnp.asarray(v)))) == pytest.approx(v, abs=1e-12)
 
 
+def test_plane_alpha_inverts_the_volume_in_every_region_and_at_its_borders():
+    """``plane_alpha``'s closed form and Newton step: V(alpha(f)) = f to 1e-13 (all but 1 in 1000,
+    those to 1e-11) for random normals
+    (with one or two components zero, equal components, either sign) at random f, at f just
+    either side of each region border of the sorted normal (m1^2 / 6 m2 m3, ... where the
+    closed form changes branch) and of 1/2; d alpha / d f = 1 / (dV / d alpha)."""
+    rng = np.random.default_rng(3)
+    m = rng.normal(size=(3000, 3))
+    m[::3, 0] = 0.0
+    m[::5, :2] = 0.0
+    m[::7, 1] = m[::7, 2]
+    f = rng.uniform(0.0, 1.0, 3000)
+    ms = np.sort(np.abs(m) / np.abs(m).sum(1, keepdims=True), axis=1)
+    m1, m2, m3 = ms.T
+    with np.errstate(divide="ignore", invalid="ignore"):
+        v1 = np.where(m1 > 0, m1 ** 2 / (6 * m2 * m3), 0.0)
+        v2 = v1 + (m2 - m1) / (2 * m3)
+        v3 = np.where(m3 < m1 + m2, (m3 ** 2 * (3 * (m1 + m2) - m3) + m1 ** 2 * (m1 - 3 * m3)
+                                     + m2 ** 2 * (m2 - 3 * m3)) / (6 * m1 * m2 * m3), (m1 + m2) / (2 * m3))
+    borders = np.concatenate([v1, v2, v3, np.full(3000, 0.5)])
+    mb = np.concatenate([m] * 4)
+    fs = [f, 1 - f]
+    for sign in (-1, 1):
+        fb = borders + sign * 1e-9
+        keep = (fb > 1e-12) & (fb < 1 - 1e-12)
+        fs.append(fb)
+    mm = np.concatenate([m, m, mb[keep], mb])
+    ff = np.concatenate([f, 1 - f, fs[2][keep], fs[3]])
+    keep = (ff > 1e-12) & (ff < 1 - 1e-12)
+    mm, ff = jnp.asarray(mm[keep]), jnp.asarray(ff[keep])
+    alpha = jax.jit(plane_alpha)(mm, ff)
+    err = np.asarray(jnp.abs(plane_volume(mm, alpha) - ff))
+    # the volume's own round-off: with m1 ~ 1e-5 its formulas divide by m1 m2 m3 (2e-12 here)
+    assert err.max() < 1e-11 and np.mean(err > 1e-13) < 1e-3
+    dadf = jax.vmap(jax.grad(plane_alpha, argnums=1))(mm[:500], ff[:500])
+    dvda = jax.vmap(jax.grad(plane_volume, argnums=1))(mm[:500], alpha[:500])
+    np.testing.assert_allclose(np.asarray(dadf) * np.asarray(dvda), 1.0, rtol=1e-10)
+
+
 def _slosh(scheme, n=(16, 1, 8), steps=10_000, advection="auto"):
     cfg = sj.Config(n, boundaries=(WALL, P, WALL), free_surface=True, vof=scheme, advection=advection,
                     pressure_solver=sj.MGPCG(rtol=1e-8))

@@ -7,9 +7,11 @@ above one half, and take the closed form of the region that alpha lies in. Degen
 normals (one or two components zero, the 2-D and 1-D cases) are the limits of the same
 formulas, selected so that no branch divides by zero.
 
-``plane_alpha`` inverts it: 24 bisection steps, then one Newton step from their midpoint
-held constant, so the value converges quadratically (to about 1e-14) and the derivative is
-the implicit-function one, d alpha / d f = 1 / (dV / d alpha).
+``plane_alpha`` inverts it in closed form, region by region (the same paper's inverse: a cube
+root, a square root and two cubics solved by the trigonometric root), then takes one Newton
+step from that value held constant, which removes its round-off (near region borders the
+arccos loses about half the digits) and makes the derivative the implicit-function one,
+d alpha / d f = 1 / (dV / d alpha).
 """
 from __future__ import annotations
 
@@ -54,22 +56,44 @@ def plane_volume(m, alpha):
     return jnp.clip(jnp.where(upper, 1.0 - v, v), 0.0, 1.0)
 
 
-def plane_alpha(m, f, iterations=24):
-    """alpha such that plane_volume(m, alpha) = f, for 0 < f < 1."""
+def _alpha_sorted(m1, m2, m3, v):
+    """The plane constant a of ``_volume_sorted`` for volume 0 <= v <= 1/2 (0 <= m1 <= m2 <= m3,
+    m1 + m2 + m3 = 1): the inverse of its region in closed form (Scardovelli & Zaleski 2000),
+    the two cubic regions by the trigonometric root."""
+    m12 = m1 + m2
+    v1 = m1**2 / _safe(6 * m2 * m3)
+    v2 = v1 + (m2 - m1) / _safe(2 * m3)
+    v3 = jnp.where(m3 < m12, (m3**2 * (3 * m12 - m3) + m1**2 * (m1 - 3 * m3) + m2**2 * (m2 - 3 * m3))
+                   / _safe(6 * m1 * m2 * m3), m12 / _safe(2 * m3))
+    a1 = jnp.cbrt(6 * m1 * m2 * m3 * v)
+    a2 = 0.5 * (m1 + jnp.sqrt(jnp.maximum(m1**2 + 8 * m2 * m3 * (v - v1), 0.0)))
+
+    def cubic(p, q, shift):                      # the root of a^3 - 3 p a + 2 q = 0 in range
+        p = _safe(p)
+        sp = jnp.sqrt(p)
+        theta = jnp.arccos(jnp.clip(q / (p * sp), -1.0, 1.0)) / 3
+        c = jnp.cos(theta)
+        return sp * (jnp.sqrt(3 * (1 - c * c)) - c) + shift
+
+    a3 = cubic(2 * m1 * m2, 1.5 * m1 * m2 * (m12 - 2 * m3 * v), m12)
+    a4a = cubic(m1 * (m2 + m3) + m2 * m3 - 0.25, 1.5 * m1 * m2 * m3 * (0.5 - v), 0.5)
+    a4b = m3 * v + 0.5 * m12
+    return jnp.where(v < v1, a1, jnp.where(v < v2, a2, jnp.where(v < v3, a3, jnp.where(m3 < m12, a4a, a4b))))
+
+
+def plane_alpha(m, f):
+    """alpha such that plane_volume(m, alpha) = f, for 0 < f < 1: the closed-form inverse
+    (``_alpha_sorted``), then one Newton step from it held constant, so the value is exact to
+    round-off and the derivative is the implicit-function one, d alpha / d f = 1 / (dV / d alpha)."""
     lo = jnp.sum(jnp.minimum(m, 0.0), axis=-1)
     hi = jnp.sum(jnp.maximum(m, 0.0), axis=-1)
     m_c, f_c = jax.lax.stop_gradient(m), jax.lax.stop_gradient(f)
-
-    def body(_, bracket):
-        lo, hi = bracket
-        mid = 0.5 * (lo + hi)
-        below = plane_volume(m_c, mid) < f_c
-        return jnp.where(below, mid, lo), jnp.where(below, hi, mid)
-
-    lo, hi = jax.lax.fori_loop(0, iterations, body, (jax.lax.stop_gradient(lo), jax.lax.stop_gradient(hi)))
-    a0 = jax.lax.stop_gradient(0.5 * (lo + hi))
-    # one Newton step from the bracket's midpoint (V is C1 with a positive slope inside):
-    # the value converges quadratically, the derivative is the implicit function's
+    s = jnp.sum(jnp.abs(m_c), axis=-1)
+    ms = jnp.sort(jnp.abs(m_c) / jnp.where(s > 0, s, 1.0)[..., None], axis=-1)
+    upper = f_c > 0.5
+    a = _alpha_sorted(ms[..., 0], ms[..., 1], ms[..., 2], jnp.where(upper, 1.0 - f_c, f_c))
+    a = jnp.where(upper, 1.0 - a, a)
+    a0 = jax.lax.stop_gradient(jnp.clip(a * s + lo, lo, hi))      # undo the normalisation of m
     vol, slope = jax.jvp(lambda a: plane_volume(m, a), (a0,), (jnp.ones_like(a0),))
     slope = jnp.where(slope > 0, slope, 1.0)
     return jnp.clip(a0 - (vol - f) / slope, jax.lax.stop_gradient(lo), jax.lax.stop_gradient(hi))
