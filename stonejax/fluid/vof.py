@@ -25,8 +25,9 @@ Flux schemes (``Config.vof``):
                    Aulisa et al. 2007; plane-cube volumes of Scardovelli & Zaleski 2000),
                    as Basilisk's vof.h: the sharpest.
                    Its flux is a smooth function of f and of the normal inside each region of
-                   the plane-cube formula, so gradients flow; the plane constant comes from a
-                   bisection whose derivative is supplied by the implicit function.
+                   the plane-cube formula, so gradients flow; the plane constant comes from the
+                   closed-form inverse of the same paper and one Newton step, whose
+                   derivative is the implicit function's.
 ``THINC``          THINC/WLIC (Xiao, Honma & Kono 2005; Yokoi 2007): inside interface cells a
                    tanh profile of sharpness ``beta`` along the sweep, weighted by the
                    interface normal's component, integrated exactly over the swept part of
