@@ -89,7 +89,7 @@ def plane_alpha(m, f):
     hi = jnp.sum(jnp.maximum(m, 0.0), axis=-1)
     m_c, f_c = jax.lax.stop_gradient(m), jax.lax.stop_gradient(f)
     s = jnp.sum(jnp.abs(m_c), axis=-1)
-    ms = jnp.sort(jnp.abs(m_c) / jnp.where(s > 0, s, 1.0)[..., None], axis=-1)
+    ms = jnp.sort(_normalise(m_c, f_c)[0], axis=-1)
     upper = f_c > 0.5
     a = _alpha_sorted(ms[..., 0], ms[..., 1], ms[..., 2], jnp.where(upper, 1.0 - f_c, f_c))
     a = jnp.where(upper, 1.0 - a, a)
