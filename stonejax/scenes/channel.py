@@ -67,7 +67,7 @@ def channel_reach(*, length: float = 2.0, width: float = 0.3, dx: float = 0.02, 
                   rho_s: float = 2650.0, release_x: float = 0.3, E: float = 5e7, h: float = 0.11,
                   mu: float = 0.5, law: str = "linear", subcells: int = 2, cfl: float = 0.3,
                   velocity: float | None = None, force: str = "volume", seed: int = 0, stones=None,
-                  capacities=(16, 12, 16), open_ends: bool = False, dtype=None) -> Reach:
+                  capacities=(16, 12, 16), open_ends: bool = False, top: str = "lid", dtype=None) -> Reach:
     """The periodic reach (module docstring): ``length`` x ``width`` [m] of bed, water to the
     Manning depth of ``discharge`` / ``channel_width`` over it, ``air`` x depth of air above.
     One stone per entry of ``shapes`` / ``diameters`` (library names, nominal diameters [m]),
@@ -86,7 +86,9 @@ def channel_reach(*, length: float = 2.0, width: float = 0.3, dx: float = 0.02, 
     through its upstream face x = 0 (the 1/7-power profile carrying q over the Manning depth,
     water below the surface and air above) and open at its downstream face (the pressure held
     at its initial, hydrostatic value: the outflow of ``boundaries``); the stones meet a wall
-    at x = 0 and leave downstream (``stone_cloud``, with ``stones.feed``)."""
+    at x = 0 and leave downstream (``stone_cloud``, with ``stones.feed``). ``top``: the face
+    over the air, ``"lid"`` (a free-slip wall) or ``"open"`` (the atmosphere: the pressure held
+    at its initial value, air free to enter and leave; the outflow of ``boundaries``)."""
     from .. import coupling
     from ..config import Config
     from ..params import gravity_for_slope, make_params
@@ -101,6 +103,8 @@ def channel_reach(*, length: float = 2.0, width: float = 0.3, dx: float = 0.02, 
             raise ValueError(f"channel_reach: {name} = {v!r}: must be a number > 0")
     if not 0 < slope <= 1:
         raise ValueError(f"channel_reach: slope = {slope!r}: must be in (0, 1] (rise over run)")
+    if top not in ("lid", "open"):
+        raise ValueError(f"channel_reach: top = {top!r}: must be 'lid' (a free-slip wall) or 'open' (the atmosphere)")
     if len(shapes) != len(diameters) or not shapes:
         raise ValueError(f"channel_reach: shapes {list(shapes)} and diameters {list(diameters)} must pair up")
     dtype = dtype or jnp.result_type(float)
@@ -144,7 +148,8 @@ def channel_reach(*, length: float = 2.0, width: float = 0.3, dx: float = 0.02, 
     dcfg = dem.fit_config(dcfg, dp, body)
     side = ("free_slip", "free_slip")
     along = ("inflow", "outflow") if open_ends else ("periodic", "periodic")
-    cfg = Config(shape=(nx, ny, nz), boundaries=(along, side, ("no_slip", "free_slip")),
+    up = "free_slip" if top == "lid" else "outflow"
+    cfg = Config(shape=(nx, ny, nz), boundaries=(along, side, ("no_slip", up)),
                  free_surface=True, les=True, van_driest=True, stones=dcfg,
                  coupling=coupling.Coupling(subcells=subcells, window=coupling.window_for(clumps, dx), force=force))
     dt = cfl * dx / (velocity or 2.0 * u_mean)
@@ -300,7 +305,7 @@ def from_spec(spec: dict, dtype=None):
     if not s["release_x"] < c["length"]:
         raise ValueError(f"[stones] release_x = {s['release_x']}: must be < [channel] length = {c['length']}")
     reach = channel_reach(length=c["length"], width=c["width"], dx=c["dx"], slope=c["slope"],
-                          discharge=c["discharge"], channel_width=c["channel_width"], air=c["air"],
+                          discharge=c["discharge"], channel_width=c["channel_width"], air=c["air"], top=c["top"],
                           bed_radius=(b["radius_min"], b["radius_max"]), top_range=b["top_range"], seed=b["seed"],
                           shapes=tuple(s["shapes"]), diameters=tuple(s["diameters"]), rho_s=s["density"],
                           release_x=s["release_x"], subcells=s["subcells"], law=k["law"], E=k["E"], h=k["h"],
@@ -319,6 +324,9 @@ def fed_channel(*, feed_mass: float = 360.0, feed_time: float = 4.0, feed_start:
     at the upstream section, each at a random pose of the insertion region (x in ``feed_x``
     [m], across the width, in the water) moving at the water's mean velocity, where nothing
     is in the way (``stones.feed``); stones retire ``outlet_margin`` [m] before the end.
+    The top is open by default (``top``): under a lid the air that the water drags
+    downstream would have to return upstream over it, a jet over the whole channel that
+    outruns the water (README, the paper's channel).
     Returns (reach, feed); every stone starts masked out, and ``feed.apply`` between chunks
     of steps puts them in play (``stonejax run`` does)."""
     from ..stones.feed import feed_schedule, stones_from_distribution
@@ -337,13 +345,14 @@ def fed_channel(*, feed_mass: float = 360.0, feed_time: float = 4.0, feed_start:
         d, names = stones_from_distribution(grain_sizes, feed_mass, shapes=shapes, rho_s=rho_s, seed=seed)
         u_mean = reach.get("discharge", 0.5) / reach.get("channel_width", 1.0) / depth
         dx = reach.get("dx", 0.02)
-        region = ((feed_x[0], feed_x[1]), (0.25 * W, 0.75 * W), (bed_top + 0.1 * depth, bed_top + 0.7 * depth))
+        m = 0.5 * float(np.max(d))               # the full width, a stone's radius off the walls
+        region = ((feed_x[0], feed_x[1]), (m, W - m), (bed_top + 0.1 * depth, bed_top + 0.7 * depth))
         clumps, feed = feed_schedule(d, names, rate=feed_mass / feed_time, region=region, velocity=(u_mean, 0.0, 0.0),
                                      t0=feed_start, outlet_x=L - outlet_margin, rho_s=rho_s, seed=seed, dtype=dtype)
         made.update(feed=feed, diameters=d, names=names, dx=dx)
         return feed.hidden(clumps), feed.x, feed.q, clumps
 
-    out = channel_reach(stones=stones, open_ends=True, **{"capacities": (16, 12, 24), **reach})
+    out = channel_reach(stones=stones, open_ends=True, **{"capacities": (16, 12, 24), "top": "open", **reach})
     feed = made["feed"]
     info = {**out.info, "diameters": made["diameters"].tolist(), "shapes": made["names"].tolist(),
             "feed_mass": float(np.sum(np.asarray(feed.masks.any(axis=1)) * np.asarray(out.params.stones.clumps.mass)))}
@@ -363,7 +372,7 @@ def cloud_from_spec(spec: dict, dtype=None):
     reach = cloud_reach(grain_sizes=[tuple(g) for g in cl["grain_sizes"]], shapes=tuple(s["shapes"]),
                         concentration=cl["concentration"], mass_per_area=cl["mass_per_area"] or None, length=c["length"], width=c["width"],
                         dx=c["dx"], slope=c["slope"], discharge=c["discharge"], channel_width=c["channel_width"],
-                        air=c["air"], bed_radius=(b["radius_min"], b["radius_max"]), top_range=b["top_range"],
+                        air=c["air"], top=c["top"], bed_radius=(b["radius_min"], b["radius_max"]), top_range=b["top_range"],
                         seed=b["seed"], rho_s=s["density"], subcells=s["subcells"], law=k["law"], E=k["E"],
                         h=k["h"], mu=k["mu"], cfl=r["cfl"], dtype=dtype)
     run = {"dt": reach.dt, "steps": math.ceil(r["t_end"] / reach.dt - 1e-9), "stop_x": None,
@@ -387,7 +396,7 @@ def fed_from_spec(spec: dict, dtype=None):
                               grain_sizes=[tuple(g) for g in fd["grain_sizes"]], shapes=tuple(s["shapes"]),
                               feed_x=(fd["x_min"], fd["x_max"]), outlet_margin=fd["outlet_margin"],
                               length=c["length"], width=c["width"], dx=c["dx"], slope=c["slope"],
-                              discharge=c["discharge"], channel_width=c["channel_width"], air=c["air"],
+                              discharge=c["discharge"], channel_width=c["channel_width"], air=c["air"], top=c["top"],
                               bed_radius=(b["radius_min"], b["radius_max"]), top_range=b["top_range"],
                               seed=b["seed"], rho_s=s["density"], subcells=s["subcells"], law=k["law"], E=k["E"],
                               h=k["h"], mu=k["mu"], cfl=r["cfl"], dtype=dtype)

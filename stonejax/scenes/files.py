@@ -41,7 +41,8 @@ _CHANNEL_SCHEMA = {
     "scene": {"name": (str, None, ""), "description": (str, None, "")},
     "channel": {"length": (float, "> 0", 2.0), "width": (float, "> 0", 0.3), "dx": (float, "> 0", 0.02),
                 "slope": (float, "(0, 1]", 0.05), "discharge": (float, "> 0", 0.5),
-                "channel_width": (float, "> 0", 1.0), "air": (float, "> 0", 0.5)},
+                "channel_width": (float, "> 0", 1.0), "air": (float, "> 0", 0.5),
+                "top": (str, ("lid", "open"), "lid")},
     "bed": {"radius_min": (float, "> 0", 0.015), "radius_max": (float, "> 0", 0.025),
             "top_range": (float, ">= 0", 0.02), "seed": (int, ">= 0", 0)},
     "stones": {"shapes": ("shapes", None, ["compact"]), "diameters": ("positives", None, [0.06]),
@@ -64,7 +65,8 @@ _CLOUD_SCHEMA = {
 
 # the whole channel fed with stones (``channel.fed_channel``): a file with a [feed] table
 _FEED_SCHEMA = {
-    **{k: v for k, v in _CLOUD_SCHEMA.items() if k not in ("cloud", "run")},
+    **{k: v for k, v in _CLOUD_SCHEMA.items() if k not in ("channel", "cloud", "run")},
+    "channel": {**_CHANNEL_SCHEMA["channel"], "top": (str, ("lid", "open"), "open")},
     "feed": {"grain_sizes": _CLOUD_SCHEMA["cloud"]["grain_sizes"], "mass": (float, "> 0", 360.0),
              "time": (float, "> 0", 4.0), "start": (float, ">= 0", 0.0), "x_min": (float, ">= 0", 0.1),
              "x_max": (float, "> 0", 1.0), "outlet_margin": (float, "> 0", 0.3)},
