@@ -13,7 +13,9 @@ records, one part file per snapshot interval (``stats/part_<step>.h5``, joined b
 ``read_stats``), a fed channel ``feed.csv``. ``--restart`` continues from the newest snapshot
 in DIR (or the one named) and reproduces the uninterrupted run bitwise on the same device and
 dtype, a fed channel included (the feed's host record is stored in each snapshot); a snapshot
-of another scene (or other overrides) is refused.
+of another scene (or other overrides) is refused. A neighbour-list overflow enlarges the
+DEM's lists and a CFL or viscous error cuts dt (``MAX_DT_CUTS``, ``DT_CUT``, ``MIN_DT``),
+each rerunning the chunk from its start; ``run.json`` and every snapshot record both.
 Bad input (an unknown key, a value of the wrong type or out of range, an output path that is
 a file) is refused with one line naming it, before anything is computed or written.
 """
@@ -29,26 +31,29 @@ import time
 TRAJECTORY = "trajectory.csv"
 STATS = "stats"          # the statistics folder of a cloud run: one HDF5 part per snapshot interval
 RECORD_EVERY = 10       # steps between trajectory records (or the snapshot interval, if it does not divide it)
+MAX_DT_CUTS = 8         # time-step cuts a run may make after CFL or viscous errors
+DT_CUT = 0.8            # a cut sets dt to this fraction of the stable step the error reported
+MIN_DT = 1 / 16         # ... and never below this fraction of the scene's dt
 
 
 class _Progress:
     """Physical time, steps per second and ETA on stderr: one updating line on a terminal,
     a line per tenth of the run otherwise."""
 
-    def __init__(self, total_steps, dt, start_step=0, stream=None):
-        self.total, self.dt, self.start = total_steps, dt, start_step
+    def __init__(self, total_steps, t_total, start_step=0, stream=None):
+        self.total, self.t_total, self.start = total_steps, t_total, start_step
         self.stream = stream or sys.stderr
         self.tty = hasattr(self.stream, "isatty") and self.stream.isatty()
         self.t0 = time.perf_counter()
         self.next_tenth = 1
 
-    def __call__(self, step, compile_done=True):
+    def __call__(self, step, t):
         done = step - self.start
         todo = self.total - self.start
         wall = time.perf_counter() - self.t0
         rate = done / wall if wall > 0 else 0.0
         eta = (self.total - step) / rate if rate > 0 else float("nan")
-        line = (f"t = {step * self.dt:.4g} s / {self.total * self.dt:.4g} s  step {step}/{self.total}  "
+        line = (f"t = {t:.4g} s / {self.t_total:.4g} s  step {step}/{self.total}  "
                 f"{rate:.1f} steps/s  ETA {eta:.0f} s")
         if self.tty:
             self.stream.write("\r" + line.ljust(78))
@@ -203,6 +208,24 @@ def _snapshot_grown(snapshot) -> int:
         return int(f.attrs.get("dem_grown", 0))
 
 
+def _snapshot_cuts(snapshot) -> list:
+    """The time-step cuts the run had made when it wrote ``snapshot`` (``run_scene``)."""
+    import h5py
+    with h5py.File(snapshot, "r") as f:
+        return json.loads(f.attrs.get("dt_cuts", "[]"))
+
+
+def _cut_dt(e, dt, dt0, cuts):
+    """The time step after a CFL or viscous error ``e`` (a ``SimulationError``) at ``dt``:
+    ``DT_CUT`` times the stable step it reports; None where no cut is allowed (another bit
+    set, ``MAX_DT_CUTS`` made, or the step would fall below ``MIN_DT`` of the scene's ``dt0``)."""
+    from .errors import CFL, VISCOUS
+    if e.bits & ~(CFL | VISCOUS) or len(cuts) >= MAX_DT_CUTS:
+        return None
+    new = DT_CUT * min(e.dt_stable, dt)
+    return new if new >= MIN_DT * dt0 else None
+
+
 def _feed_record(snapshot) -> str:
     """The feed's host record stored with a fed run's snapshot (``Feed.record``)."""
     import h5py
@@ -238,6 +261,8 @@ def run_scene(scene, out, *, overrides=(), steps=None, t_end=None, every=None, r
     """The ``run`` command as a function; returns the summary it writes to ``run.json``.
     float64 (the default) switches on ``jax_enable_x64`` for the process; ``float32=True``
     builds the scene in single precision and leaves the setting as it is."""
+    import dataclasses
+
     import jax
 
     if not float32:
@@ -266,6 +291,7 @@ def run_scene(scene, out, *, overrides=(), steps=None, t_end=None, every=None, r
     if t_end is not None and not (math.isfinite(t_end) and t_end >= 0):
         raise ValueError(f"--t-end {t_end!r}: must be a time >= 0 [s]")
     total = steps if steps is not None else (math.ceil(t_end / dt - 1e-9) if t_end is not None else run["steps"])
+    t_goal = None if steps is not None else (t_end if t_end is not None else run["steps"] * dt)
     every = every or RECORD_EVERY * max(1, round(total / 10 / RECORD_EVERY))
     if not (isinstance(every, int) and every >= 1):
         raise ValueError(f"--every {every!r}: must be an integer >= 1 (steps between snapshots)")
@@ -277,6 +303,13 @@ def run_scene(scene, out, *, overrides=(), steps=None, t_end=None, every=None, r
     rows = []
     feed = run.get("feed")
     grown = 0                                   # times the DEM's neighbour lists were enlarged
+    cuts = []                                   # the time-step cuts: step, t, dt and why
+    dt0 = dt
+
+    def steps_to_goal(state):                   # total steps, counted from the last cut
+        if t_goal is None or not cuts:
+            return total
+        return cuts[-1]["step"] + math.ceil((t_goal - cuts[-1]["t"]) / cuts[-1]["dt"] - 1e-9)
     if restart is not None:
         snap = output.latest() if restart is True else pathlib.Path(restart)
         if snap is None:
@@ -286,11 +319,13 @@ def run_scene(scene, out, *, overrides=(), steps=None, t_end=None, every=None, r
         if grown:                                # the snapshot's lists have the enlarged shapes
             cfg, state = _regrow(cfg, params, state, grown)
         state = read_snapshot(snap, state, expect={"scene": scene_id, "dtype": attrs["dtype"]})
+        cuts = _snapshot_cuts(snap)
+        if cuts:                                 # go on at the snapshot's time step
+            params = dataclasses.replace(params, dt=jnp.asarray(cuts[-1]["dt"], params.dt.dtype))
+            dt, total = cuts[-1]["dt"], steps_to_goal(state)
         rows = _read_trajectory(traj, float(state.t))
     step = make_step(cfg)
     if feed is not None:
-        import dataclasses
-
         def fed(params, state):
             dp, ds = feed.apply(cfg.stones, params.stones, state.stones, float(state.t))
             return dataclasses.replace(params, stones=dp), dataclasses.replace(state, stones=ds)
@@ -301,11 +336,11 @@ def run_scene(scene, out, *, overrides=(), steps=None, t_end=None, every=None, r
             params = dataclasses.replace(params, stones=dataclasses.replace(
                 params.stones, clumps=feed.restore(_feed_record(snap), params.stones.clumps)))
     def snap_attrs():
-        return {"dem_grown": grown, **({"feed": feed.record()} if feed is not None else {})}
+        return {"dem_grown": grown, "dt_cuts": json.dumps(cuts), **({"feed": feed.record()} if feed is not None else {})}
     if restart is None:
         rows = _trajectory_rows(state)
         output.maybe_write(state, snap_attrs)
-    bar = _Progress(total, dt, int(state.step)) if progress else None
+    bar = _Progress(total, t_goal if t_goal is not None else total * dt, int(state.step)) if progress else None
     record = math.gcd(every, RECORD_EVERY)          # steps per compiled chunk: a record each
     stop_x = run.get("stop_x")
     cloud = run.get("stats")
@@ -334,6 +369,17 @@ def run_scene(scene, out, *, overrides=(), steps=None, t_end=None, every=None, r
                 step = make_step(cfg)
                 grown += 1
                 continue
+            new_dt = _cut_dt(e, dt, dt0, cuts)
+            if new_dt is not None:             # a smaller time step from the chunk's start
+                cuts.append({"step": int(state.step), "t": float(state.t), "dt": new_dt, "after": str(e)})
+                params = dataclasses.replace(params, dt=jnp.asarray(new_dt, params.dt.dtype))
+                dt = float(params.dt)
+                cuts[-1]["dt"] = dt
+                total = steps_to_goal(state)
+                if bar:
+                    bar.total = total
+                print(f"stonejax: dt cut to {dt:.4g} s at t = {float(state.t):.4g} s ({e})", file=sys.stderr)
+                continue
             error = str(e)
             break
         if feed is not None:
@@ -344,7 +390,7 @@ def run_scene(scene, out, *, overrides=(), steps=None, t_end=None, every=None, r
         rows += _trajectory_rows(state)
         output.maybe_write(state, snap_attrs)
         if bar:
-            bar(int(state.step))
+            bar(int(state.step), float(state.t))
         if stop_x is not None and float(jnp.max(state.stones.body.x[:, 0])) > stop_x:
             stopped = f"a stone reached x = {stop_x:.3g} m, the downstream end of the reach, at t = {float(state.t):.4g} s"
             break
@@ -355,7 +401,8 @@ def run_scene(scene, out, *, overrides=(), steps=None, t_end=None, every=None, r
         _write_trajectory(traj, rows)
     if records:
         _write_stats(_part(out / STATS, int(state.step)), records, meta)
-    summary = {"scene": attrs["scene_name"], "steps": int(state.step), "t": float(state.t), "dt": dt, "stopped": stopped,
+    summary = {"scene": attrs["scene_name"], "steps": int(state.step), "t": float(state.t), "dt": dt, "dt_cuts": cuts,
+               "stopped": stopped,
                "wall_s": wall, "errors": int(state.errors), "error": error, "platform": attrs["platform"],
                "dtype": attrs["dtype"], "cells": list(cfg.shape)}
     if cfg.stones is not None:

@@ -42,15 +42,30 @@ def test_one_stone_demo_writes_outputs_that_parse(tmp_path):
     assert json.loads((out / "run.json").read_text())["steps"] == 31
 
 
-def test_restart_reproduces_the_uninterrupted_channel_run_bitwise(tmp_path):
+def test_restart_is_bitwise_and_a_cfl_error_cuts_dt_and_reruns_the_chunk(tmp_path):
+    """The one-stone reach at run.cfl = 1.2, four times the scene's step: the first chunk
+    sets the CFL bit. The run cuts dt to 0.8 of the stable step the error reports, reruns the
+    chunk from its start and reaches t_end within a step, with the cut in run.json and in
+    each snapshot; a run stopped before t_end and restarted from its snapshot goes on at the
+    cut step and ends bitwise where the uninterrupted run does (about a minute)."""
+    fast = ["channel.length=1.0", "run.cfl=1.2"]
     whole, part = tmp_path / "whole", tmp_path / "part"
-    cli.run_scene("one_stone", whole, overrides=SHORT, steps=20, every=10, float32=True, progress=False)
-    cli.run_scene("one_stone", part, overrides=SHORT, steps=10, every=10, float32=True, progress=False)
-    cli.run_scene("one_stone", part, overrides=SHORT, steps=20, every=10, float32=True, progress=False, restart=True)
-    with h5py.File(whole / "snap_00000020.h5", "r") as a, h5py.File(part / "snap_00000020.h5", "r") as b:
+    kw = dict(overrides=fast, every=10, float32=True, progress=False)
+    summary = cli.run_scene("one_stone", whole, t_end=0.04, **kw)
+    cuts = summary["dt_cuts"]
+    print("\ncuts:", [(c["step"], round(c["t"], 5), c["dt"]) for c in cuts])
+    assert summary["error"] is None and summary["errors"] == 0
+    assert len(cuts) >= 1 and cuts[0]["step"] == 0 and "CFL" in cuts[0]["after"]
+    dt0 = 1.2 * 0.02 / (2 * 2.30)                     # cfl dx / (2 u_mean), the scene's dt
+    assert all(c["dt"] < 0.8 * dt0 for c in cuts) and summary["dt"] == cuts[-1]["dt"]
+    assert 0.04 - 1e-6 <= summary["t"] < 0.04 + summary["dt"]
+    cli.run_scene("one_stone", part, steps=10, **kw)            # stopped after the cut
+    cli.run_scene("one_stone", part, t_end=0.04, restart=True, **kw)
+    last = f"snap_{summary['steps']:08d}.h5"
+    with h5py.File(whole / last, "r") as a, h5py.File(part / last, "r") as b:
+        assert json.loads(a.attrs["dt_cuts"]) == cuts
         names = []
         a["state"].visititems(lambda n, o: names.append(n) if isinstance(o, h5py.Dataset) else None)
-        assert len(names) > 10
         for n in names:
             assert np.array_equal(a["state"][n][()], b["state"][n][()], equal_nan=True), n
     assert (whole / "trajectory.csv").read_text() == (part / "trajectory.csv").read_text()
