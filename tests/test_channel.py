@@ -71,7 +71,6 @@ def test_open_top_lets_the_air_in_where_a_lid_drives_a_return_jet(top):
     back upstream over the water: a jet against the flow. An open top (the atmosphere) lets
     air in instead, and the projection closes the volume over all open faces (continuity (1)):
     what enters upstream and through the top leaves downstream."""
-
     from stonejax.rollout import rollout
     from stonejax.step import make_step
 
