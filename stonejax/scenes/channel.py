@@ -316,7 +316,7 @@ def from_spec(spec: dict, dtype=None):
 
 
 def fed_channel(*, feed_mass: float = 360.0, feed_time: float = 4.0, feed_start: float = 0.0,
-                grain_sizes=GRAIN_SIZES, shapes=CLOUD_SHAPES, feed_x=(0.1, 1.0), outlet_margin: float = 0.3,
+                grain_sizes=GRAIN_SIZES, shapes=CLOUD_SHAPES, feed_x=(0.1, 2.0), outlet_margin: float = 0.3,
                 **reach):
     """The paper's channel with its feed (``stone_cloud``): water enters at x = 0 and leaves
     at the downstream end (``channel_reach(open_ends=True)``); ``feed_mass`` [kg] of stones

@@ -69,7 +69,7 @@ _FEED_SCHEMA = {
     "channel": {**_CHANNEL_SCHEMA["channel"], "top": (str, ("lid", "open"), "open")},
     "feed": {"grain_sizes": _CLOUD_SCHEMA["cloud"]["grain_sizes"], "mass": (float, "> 0", 360.0),
              "time": (float, "> 0", 4.0), "start": (float, ">= 0", 0.0), "x_min": (float, ">= 0", 0.1),
-             "x_max": (float, "> 0", 1.0), "outlet_margin": (float, "> 0", 0.3)},
+             "x_max": (float, "> 0", 2.0), "outlet_margin": (float, "> 0", 0.3)},
     "run": {"t_end": (float, "> 0", 10.0), "cfl": (float, "> 0", 0.3), "seed": (int, ">= 0", 0)},
 }
 
