@@ -306,7 +306,7 @@ def run_scene(scene, out, *, overrides=(), steps=None, t_end=None, every=None, r
     cuts = []                                   # the time-step cuts: step, t, dt and why
     dt0 = dt
 
-    def steps_to_goal(state):                   # total steps, counted from the last cut
+    def steps_to_goal():                        # total steps, counted from the last cut
         if t_goal is None or not cuts:
             return total
         return cuts[-1]["step"] + math.ceil((t_goal - cuts[-1]["t"]) / cuts[-1]["dt"] - 1e-9)
@@ -322,7 +322,7 @@ def run_scene(scene, out, *, overrides=(), steps=None, t_end=None, every=None, r
         cuts = _snapshot_cuts(snap)
         if cuts:                                 # go on at the snapshot's time step
             params = dataclasses.replace(params, dt=jnp.asarray(cuts[-1]["dt"], params.dt.dtype))
-            dt, total = cuts[-1]["dt"], steps_to_goal(state)
+            dt, total = cuts[-1]["dt"], steps_to_goal()
         rows = _read_trajectory(traj, float(state.t))
     step = make_step(cfg)
     if feed is not None:
@@ -371,11 +371,10 @@ def run_scene(scene, out, *, overrides=(), steps=None, t_end=None, every=None, r
                 continue
             new_dt = _cut_dt(e, dt, dt0, cuts)
             if new_dt is not None:             # a smaller time step from the chunk's start
-                cuts.append({"step": int(state.step), "t": float(state.t), "dt": new_dt, "after": str(e)})
                 params = dataclasses.replace(params, dt=jnp.asarray(new_dt, params.dt.dtype))
-                dt = float(params.dt)
-                cuts[-1]["dt"] = dt
-                total = steps_to_goal(state)
+                dt = float(params.dt)                # as the state's dtype rounds it
+                cuts.append({"step": int(state.step), "t": float(state.t), "dt": dt, "after": str(e)})
+                total = steps_to_goal()
                 if bar:
                     bar.total = total
                 print(f"stonejax: dt cut to {dt:.4g} s at t = {float(state.t):.4g} s ({e})", file=sys.stderr)
