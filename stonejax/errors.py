@@ -7,7 +7,8 @@ bits between chunks of a rollout (``stonejax.rollout``) and raises
 :class:`SimulationError` with the cause, the step and the remedy.
 
 No equation of the paper lives here; the bits guard the explicit scheme of (2) (CFL and
-viscous limits), the SMAC pressure solve and, in later modules, the DEM of (8)-(15).
+viscous limits), the SMAC pressure solve, the free surface of (6) against an open top, and the
+DEM of (8)-(15).
 """
 from __future__ import annotations
 
@@ -22,6 +23,7 @@ NEIGHBOR_OVERFLOW = 1 << 5
 STONE_LEFT_DOMAIN = 1 << 6
 LIGHT_STONE = 1 << 7
 POROUS_STONE = 1 << 8
+SURFACE_AT_TOP = 1 << 9
 
 _MESSAGES = {
     CFL: ("advective CFL number above the configured limit (Config.cfl_max)",
@@ -47,6 +49,11 @@ _MESSAGES = {
                    "c dx^2 / nu (c = Coupling.merge_viscous): the stones' diffuse surface turns porous and the "
                    "drag falls (README, settling)",
                    "refine dx, or use the merge (5) once per step (Coupling.merge_viscous = 0)"),
+    SURFACE_AT_TOP: ("the free surface reached the open top of the domain (a cell of its top layer more than "
+                     "half water): the top face holds the atmosphere's pressure, so water leaves through it and "
+                     "the air left over the surface is squeezed into jets",
+                     "raise the domain over the water (a channel scene's [channel] air, the depth of air as a "
+                     "fraction of the water's)"),
 }
 
 

@@ -19,7 +19,8 @@ Stages, in order, each under ``jax.named_scope``:
                    (only with ``Config.free_surface``).
 5. ``dem``         (with moving stones) contacts and (8)-(9) in DEM substeps, the fluid force
                    held (``stones.dem``).
-6. ``diagnostics`` CFL and viscous numbers, NaN check, solver convergence -> error bits.
+6. ``diagnostics`` CFL and viscous numbers, NaN check, solver convergence, water in the top
+                   cells under an open top (``outflow`` at z+) -> error bits.
 
 Stages that a scene does not need are absent from its program: no LES without
 ``Config.les``, uniform-viscosity stencils where rho and mu are uniform, the FFT solve
@@ -34,7 +35,7 @@ import jax
 import jax.numpy as jnp
 
 from . import coupling, errors
-from .boundaries import apply_velocity_bc
+from .boundaries import OUTFLOW, apply_velocity_bc
 from .fluid import mixture, momentum
 from .fluid.pressure import project
 from .fluid.vof import advect_fraction
@@ -124,6 +125,8 @@ def make_step(config):
                 cells = slip * config.coupling.merge_viscous * params.dx * params.rho_l / params.mu_l
                 bits = bits | jnp.where(cells > config.coupling.max_merge_cells, errors.POROUS_STONE,
                                         0).astype(jnp.int32)
+            if config.free_surface and kinds[2][1] == OUTFLOW:     # water at the open top
+                bits = bits | jnp.where(jnp.max(f[:, :, -1]) > 0.5, errors.SURFACE_AT_TOP, 0).astype(jnp.int32)
             first = (state.errors == 0) & (bits != 0)
         return State(
             u=u, p=state.p + phi, h_prev=h, a=a, f=f, t=state.t + params.dt, step=state.step + 1,

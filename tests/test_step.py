@@ -168,3 +168,21 @@ def test_gravity_for_slope():
     assert np.linalg.norm(g) == pytest.approx(9.81) and g[0] / -g[2] == pytest.approx(1 / 20)
     with pytest.raises(ValueError, match="slope = 1.5: must be in"):
         sj.gravity_for_slope(1.5)
+
+
+@pytest.mark.parametrize("top,fill,bit", [("outflow", 0.55, False), ("outflow", 0.95, True),
+                                          ("free_slip", 0.95, False)])
+def test_water_at_an_open_top_stops_the_run(top, fill, bit):
+    """Water at rest filling ``fill`` of a box's height: in its top layer of cells (more than
+    half water) under an open top (the atmosphere, ``outflow`` at z+) the step sets
+    SURFACE_AT_TOP and the rollout stops naming the remedy; under a lid it is a closed tank."""
+    cfg = sj.Config((4, 4, 6), boundaries=(scenes.WALL, scenes.WALL, ("no_slip", top)), free_surface=True)
+    p = sj.make_params(cfg, dx=0.1, dt=1e-3)
+    z = (np.arange(6) + 0.5) / 6
+    s = sj.init_state(cfg, p, liquid=np.broadcast_to(np.clip((fill - z) * 6 + 0.5, 0, 1), (4, 4, 6)))
+    after = sj.make_step(cfg)(s, p)
+    assert int(after.errors) == (errors.SURFACE_AT_TOP if bit else 0)
+    if bit:
+        with pytest.raises(sj.SimulationError, match=r"stopped at step 0: the free surface reached the open top"
+                                                     r".*\[channel\] air"):
+            sj.rollout(sj.make_step(cfg), s, p, 4)
