@@ -1,13 +1,15 @@
 """The paper's one-stone experiment on a reduced reach (its Figures 11-12): a shaped stone
-saltates more often and spreads further across the channel than the sphere of equal volume.
+saltates more often than the sphere of equal volume, and hops higher.
 
 An ensemble: on each of two beds (seeds 0 and 1), three stones of each shape released 1 m
 apart along the periodic 3 m reach and spread across it, for 3.1 s (about 3.5 m of travel
 each for the compact stone). One bed is not enough: an earlier build's test on bed 0 alone gave
-the sphere more saltations, and over four beds the order of the spreads differs on one.
-Saltations are counted as the issue states them (bed contacts lost and regained, flights of at
-least two records); the hops whose centre rises 0.2 D or more above take-off and landing are
-printed beside them (slow, about 25 minutes on one core)."""
+the sphere more saltations. Saltations are counted as the issue states them (bed contacts lost
+and regained, flights of at least two records); the hops are those whose centre rises 0.2 D or
+more above take-off and landing. The lateral spread is printed, not asserted: over 24 beds
+(README, The paper's channel) the compact stone's is larger by 1.8 +- 1.5 mm, on 14 beds of 24,
+so its order on two beds is a coin toss, while the saltations and hops are larger on 23 and 22
+(slow, about 25 minutes on one core)."""
 import jax.numpy as jnp
 import numpy as np
 import pytest
@@ -38,10 +40,10 @@ def _ensemble(shape, length=3.0, t_end=3.1):
 
 
 @pytest.mark.slow
-def test_shaped_stone_saltates_and_spreads_more_than_the_sphere():
+def test_shaped_stone_saltates_and_hops_more_than_the_sphere():
     shaped, sphere = _ensemble("compact"), _ensemble("sphere")
     for name, (salt, high, travel, spread) in (("compact", shaped), ("sphere", sphere)):
         print(f"\n{name}: six stones on two beds, 3.1 s: {salt} saltations ({high} rising 0.2 D or more) over "
               f"{travel:.1f} m of travel, lateral spread {spread * 1e3:.1f} mm")
     assert shaped[0] > sphere[0]
-    assert shaped[3] > sphere[3]
+    assert shaped[1] > sphere[1]
