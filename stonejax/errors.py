@@ -89,6 +89,15 @@ def speed_peaks(state, dx) -> str:
     return "; ".join(parts)
 
 
+def water_at_top(state, dx) -> str:
+    """How many cells of the top layer of ``state`` are more than half water, and where the
+    fullest lies (its centre's x and y [m]), on the host: the SURFACE_AT_TOP check's finding."""
+    top = np.asarray(state.f, float)[:, :, -1]
+    i, j = np.unravel_index(int(np.argmax(top)), top.shape)
+    return (f"at step {int(state.step)}: {int((top > 0.5).sum())} of {top.size} top cells more than half water, "
+            f"the fullest ({top[i, j]:.2f}) at x = {(i + 0.5) * float(dx):.3g} m, y = {(j + 0.5) * float(dx):.3g} m")
+
+
 class SimulationError(RuntimeError):
     """Raised on the host when a rollout chunk set an error bit.
 
@@ -100,16 +109,19 @@ class SimulationError(RuntimeError):
       where: for the CFL bit, where the velocity components peaked at the end of the failing
         chunk, or at its start where the field was no longer finite at its end
         (``speed_peaks``); empty otherwise.
+      top: for the SURFACE_AT_TOP bit, how many top cells hold water at the chunk's end and
+        where the fullest is (``water_at_top``); empty otherwise.
     """
 
-    def __init__(self, bits: int, step: int, dt_stable: float, last_good_state=None, where: str = ""):
+    def __init__(self, bits: int, step: int, dt_stable: float, last_good_state=None, where: str = "",
+                 top: str = ""):
         self.bits, self.step, self.dt_stable = int(bits), int(step), float(dt_stable)
-        self.last_good_state, self.where = last_good_state, where
+        self.last_good_state, self.where, self.top = last_good_state, where, top
         lines = []
         for bit, (msg, remedy) in _MESSAGES.items():
             if bits & bit:
                 lines.append(f"{msg}; remedy: {remedy.format(dt_stable=dt_stable)}")
-        tail = f" (velocity peaks {where})" if where else ""
+        tail = (f" (velocity peaks {where})" if where else "") + (f" ({top})" if top else "")
         super().__init__(f"simulation stopped at step {self.step}: " + "; ".join(lines) + tail)
 
     @classmethod
@@ -123,4 +135,6 @@ class SimulationError(RuntimeError):
                 if text:
                     where = f"at step {int(state.step)}: {text}"
                     break
-        return cls(bits, int(new.error_step), float(new.dt_stable), last_good_state=last_good_state, where=where)
+        top = water_at_top(new, dx) if bits & SURFACE_AT_TOP else ""
+        return cls(bits, int(new.error_step), float(new.dt_stable), last_good_state=last_good_state, where=where,
+                   top=top)

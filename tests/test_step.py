@@ -184,5 +184,6 @@ def test_water_at_an_open_top_stops_the_run(top, fill, bit):
     assert int(after.errors) == (errors.SURFACE_AT_TOP if bit else 0)
     if bit:
         with pytest.raises(sj.SimulationError, match=r"stopped at step 0: the free surface reached the open top"
-                                                     r".*\[channel\] air"):
+                                                     r".*\[channel\] air.*\(at step 4: 16 of 16 top cells more than "
+                                                     r"half water, the fullest \(0\.7\d\) at x = 0\.[0-3]5 m, y = 0\.[0-3]5 m\)$"):
             sj.rollout(sj.make_step(cfg), s, p, 4)
