@@ -91,10 +91,11 @@ def test_smagorinsky_linear_shear_next_to_walls():
 
 def test_les_stress_divergence_in_a_sheared_layer():
     """With LES on, the eddy viscosity enters the stress divergence d/dy((nu + nu_t) du/dy).
-    For u = gamma (y - H/2) + y (H - y), du/dy = G(y) = gamma + H - 2 y > 0 and
-    nu_t = (Cs dx)^2 G, so the stress divergence is -2 nu - 4 (Cs dx)^2 G: the first-step
-    velocity change is (nu + 2 (Cs dx)^2 G) / nu times the laminar one (exact for these
-    quadratic fluxes)."""
+    For u = gamma (y - H/2) + y (H - y), du/dy = G(y) = gamma + H - 2 y > 0 is exact on every
+    edge and nu_t = (Cs dx)^2 G(y_j) in cell j. The shear stress on an edge is G there times
+    the harmonic mean of the four cells' mu_eff around it (``fluid.diffusion``), so the
+    first-step velocity change is the difference of those stresses over nu (G_hi - G_lo)
+    times the laminar one (exact for these fluxes)."""
     n, dx, gamma, cs, nu = 8, 0.05, 3.0, 0.173, 1e-4
     height = n * dx
     walls = {"y-": (-gamma * height / 2, 0, 0), "y+": (gamma * height / 2, 0, 0)}
@@ -104,13 +105,53 @@ def test_les_stress_divergence_in_a_sheared_layer():
         p = sj.make_params(cfg, dx=dx, dt=1e-3, rho=1.0, mu=nu, cs=cs, gravity=(0, 0, 0), wall_velocity=walls)
         s = sj.init_state(cfg, p, lambda x, y, z: (gamma * (y - height / 2) + y * (height - y), 0 * x, 0 * x))
         change[les] = np.asarray(sj.make_step(cfg)(s, p).u[0] - s.u[0])[0, :, 0]
-    y = (np.arange(n) + 0.5) * dx
-    c = (cs * dx) ** 2
     G = lambda y: gamma + height - 2 * y
-    expect = (nu + 2 * c * G(y)) / nu
-    # on the wall edge nu_t is the wall-adjacent cell's (even reflection of mu_eff), the
-    # shear there is exact (quadratic wall closure): the wall cells follow that closure
-    for j, (y_in, y_wall) in ((0, (dx, 0.0)), (n - 1, (height - dx, height))):
-        tau_in, tau_wall = (nu + c * G(y_in)) * G(y_in), (nu + c * G(y[j])) * G(y_wall)
-        expect[j] = (tau_in - tau_wall) / (nu * (G(y_in) - G(y_wall)))
+    mu = nu + (cs * dx) ** 2 * G((np.arange(n) + 0.5) * dx)
+    # edges j = 0..n at y = j dx; at a wall the even reflection of mu_eff gives the wall cell's
+    mu_edge = np.concatenate([mu[:1], 2 * mu[:-1] * mu[1:] / (mu[:-1] + mu[1:]), mu[-1:]])
+    tau = mu_edge * G(np.arange(n + 1) * dx)
+    expect = np.diff(tau) / (nu * np.diff(G(np.arange(n + 1) * dx)))
     np.testing.assert_allclose(change[True] / change[False], expect, rtol=1e-9)
+
+
+def _water_under_air(u_water, les=True):
+    """8 x 2 x 16 cells of 0.01 m, periodic in x and y, a no-slip bed: water 0.1 m deep
+    moving at ``u_water`` [m/s] along x under air at rest."""
+    import dataclasses
+    cfg = sj.Config((8, 2, 16), boundaries=(scenes.PERIODIC, scenes.PERIODIC, (scenes.WALL[0], "free_slip")),
+                    free_surface=True, les=les)
+    p = sj.make_params(cfg, dx=0.01, dt=1e-3, rho=1000.0, mu=1e-3, rho_g=1.2, mu_g=1.8e-5, gravity=(0, 0, -9.81))
+    water = (np.arange(16) < 10)[None, None, :] * np.ones(cfg.shape)
+    s = sj.init_state(cfg, p, liquid=jnp.asarray(water))
+    return cfg, p, dataclasses.replace(s, u=(jnp.asarray(u_water * water),) + tuple(s.u[1:]))
+
+
+def test_water_under_air_started_impulsively_stays_within_its_velocity_bounds():
+    """Water at 2.5 m/s under air at rest, uniform along the flow: u evolves by diffusion
+    alone, so it must stay within [0, 2.5]. The eddy viscosity of the sheared surface,
+    (Cs dx)^2 250/s = 7.5e-4 m^2/s, on the edges over the water is the harmonic mean of the
+    four cells (``fluid.diffusion``); their arithmetic mean, divided by the air's density,
+    made the first air face overshoot to 3.9 m/s at the first step and diverge by the fifth."""
+    cfg, p, s = _water_under_air(2.5)
+    s = sj.rollout(sj.make_step(cfg), s, p, 200, chunk=200)
+    u = np.asarray(s.u[0])
+    print(f"u in [{u.min():.3e}, {u.max():.6f}] m/s, first air face {u[0, 0, 10]:.3f} m/s")
+    assert int(s.errors) == 0
+    assert u.min() > -1e-9 and u.max() < 2.5 + 1e-9
+    assert 0.1 < u[0, 0, 10] < 2.5                # the water drags the air over it
+
+
+def test_viscous_number_is_the_faces_and_sees_no_water_viscosity_in_the_air():
+    """The step's viscous number dt nu_face / dx^2 (``fluid.diffusion``): nu_face equals nu in
+    a uniform fluid, and over a water surface the air's faces take little of the water's
+    viscosity: nu_face stays within 25 % of the air's nu, 1.5e-5 m^2/s (the arithmetic mean
+    of the edges lent them 6.6e-5)."""
+    from stonejax.fluid import mixture, momentum
+    for depth, expect, rtol in ((16, 1e-6, 1e-12), (10, 1.8e-5 / 1.2, 0.25)):
+        cfg, p, s = _water_under_air(0.0, les=False)
+        water = (np.arange(16) < depth)[None, None, :] * np.ones(cfg.shape)
+        s = sj.init_state(cfg, p, liquid=jnp.asarray(water))
+        rho, mu = mixture.properties(cfg, p, s)
+        _, nu_max = momentum.explicit_acceleration(cfg, p, s.u, rho, mu, mixture.face_density(cfg, rho))
+        print(f"water to cell {depth}: nu_face {float(nu_max):.3e} m^2/s")
+        assert float(nu_max) >= expect * (1 - 1e-12) and np.isclose(float(nu_max), expect, rtol=rtol)

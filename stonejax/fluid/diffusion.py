@@ -8,11 +8,24 @@ is the divergence of the viscous stress,
 
 which equals (nu + nu_t) lap u when mu_eff is uniform and div u = 0. Where the scene has
 a uniform viscosity and no LES the cheaper 7-point form nu lap u is used instead. The
-shear stress lives on cell edges with mu_eff averaged from the four cells around the edge;
-the normal stress lives at cell centres. Wall shear uses the second-order wall closure of
+normal stress lives at cell centres. The shear stress lives on cell edges, with mu_eff the
+harmonic mean of the four cells around the edge: the stress that a layered shear flow carries
+across cells of different viscosities in series, so that the surface of water under air is
+nearly free of stress, as it is. The arithmetic mean instead lends an air cell over the water
+half the water's eddy viscosity: divided by the air's density on its face, that is a
+diffusivity up to rho_l / rho_g times any cell's, and the explicit step of an impulsively
+started water layer under air diverges at the first air face within five steps
+(tests/test_fluid.py). Wall shear uses the second-order wall closure of
 ``stonejax.boundaries``.
+
+Stability: the viscous number of the step is dt nu_face / dx^2 with nu_face = D dx^2 / 8,
+D the diagonal coefficient of the operator on a face, which is 8 nu / dx^2 where mu and rho
+are uniform; so it equals dt nu / dx^2 there and also sees what a face takes from its
+neighbours' viscosity.
 """
 from __future__ import annotations
+
+import jax.numpy as jnp
 
 from ..ops import diff, laplacian_padded, offset, window
 
@@ -22,32 +35,37 @@ def viscous_uniform(padded, width, shapes, dx, nu):
     return tuple(nu * laplacian_padded(padded[c], width, shapes[c], dx) for c in range(3))
 
 
-def viscous_stress_divergence(padded, width, shapes, dx, mu_padded, rho_faces):
-    """(1/rho) div(mu_eff (grad u + grad u^T)) for each component [m/s^2].
+def viscous_stress_divergence(padded, width, shapes, dx, mu_padded, rho_faces, diagonal: bool = False):
+    """(1/rho) div(mu_eff (grad u + grad u^T)) for each component [m/s^2]; with ``diagonal``,
+    also the largest nu_face = D dx^2 / 8 over the faces [m^2/s] (module docstring).
 
     Args:
       padded: velocity components padded by ``width`` (>= 1) ghost layers.
-      mu_padded: dynamic viscosity mu_eff at cell centres padded by one layer [Pa s].
+      mu_padded: dynamic viscosity mu_eff (> 0) at cell centres padded by one layer [Pa s].
       rho_faces: density on the faces of each component [kg/m^3].
     """
     zero = (0, 0, 0)
-    out = []
+    out, nu_face = [], 0.0
     for c in range(3):
         U, n = padded[c], shapes[c]
-        acc = 0.0
+        acc, coef = 0.0, 0.0
         for d in range(3):
             length = list(n)
             length[d] += 1
             if d == c:
-                mu = window(mu_padded, 1, offset(d, -1), length)
-                tau = 2.0 * mu * (window(U, width, zero, length) - window(U, width, offset(d, -1), length))
+                mu = 2.0 * window(mu_padded, 1, offset(d, -1), length)
+                tau = mu * (window(U, width, zero, length) - window(U, width, offset(d, -1), length))
             else:
                 A = padded[d]
                 cd = offset(c, -1, offset(d, -1))
-                mu = 0.25 * (window(mu_padded, 1, cd, length) + window(mu_padded, 1, offset(c, -1), length)
-                             + window(mu_padded, 1, offset(d, -1), length) + window(mu_padded, 1, zero, length))
+                mu = 4.0 / (1.0 / window(mu_padded, 1, cd, length) + 1.0 / window(mu_padded, 1, offset(c, -1), length)
+                            + 1.0 / window(mu_padded, 1, offset(d, -1), length) + 1.0 / window(mu_padded, 1, zero, length))
                 tau = mu * (window(U, width, zero, length) - window(U, width, offset(d, -1), length)
                             + window(A, width, zero, length) - window(A, width, offset(c, -1), length))
             acc = acc + diff(tau, d)
+            if diagonal:                       # the two stresses on either side of the face along d
+                coef = coef + mu.take(jnp.arange(n[d]), axis=d) + mu.take(jnp.arange(1, n[d] + 1), axis=d)
         out.append(acc / dx**2 / rho_faces[c])
-    return tuple(out)
+        if diagonal:
+            nu_face = jnp.maximum(nu_face, jnp.max(coef / rho_faces[c]) / 8.0)
+    return (tuple(out), nu_face) if diagonal else tuple(out)

@@ -11,7 +11,8 @@ the old pressure gradient is added at the new time level (SMAC predictor):
 
 The first step uses H^{-1} = H^0 (forward Euler). Stability of the explicit scheme is
 measured every step by the advective CFL number dt sum_c max|u_c| / dx and the viscous
-number dt max(nu + nu_t) / dx^2.
+number dt max(nu + nu_t) / dx^2, where mu_eff varies the largest over the faces of the
+stencil's own diffusivity (``stonejax.fluid.diffusion``).
 """
 from __future__ import annotations
 
@@ -44,8 +45,8 @@ def explicit_acceleration(config, params, u, rho, mu, rho_f, viscous: bool = Fal
                                              params.mu_l / params.rho_l, dx, params.a_plus)
             nu_t = smagorinsky(padded, w, config.shape, dx, params.cs, damping)
             mu_eff = mu_eff + rho * nu_t
-        visc = viscous_stress_divergence(padded, w, shapes, dx, pad_cells(mu_eff, kinds, 1), rho_f)
-        nu_max = jnp.max(mu_eff / rho)
+        visc, nu_max = viscous_stress_divergence(padded, w, shapes, dx, pad_cells(mu_eff, kinds, 1), rho_f,
+                                                 diagonal=True)
     h = tuple(a + v + params.gravity[c] - params.pressure_gradient[c] / rho_f[c]
               for c, (a, v) in enumerate(zip(adv, visc)))
     return (h, nu_max, visc) if viscous else (h, nu_max)
