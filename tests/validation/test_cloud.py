@@ -1,7 +1,9 @@
 """The paper's cloud of stones on a reduced periodic reach (its Figures 14-20): the statistics
 module yields every profile with finite values, and the forces on the stones balance their
 weight on average within 10 % (slow; 2 m x 0.3 m at 0.02 m cells, float32, the paper's 1.5 %
-concentration: 1 s of spin-up, then 1 s of records every 10 steps).
+concentration: 1 s of spin-up, then 1 s of records every 10 steps). The time step is the
+reach's at CFL 0.25 for twice the Manning velocity: at 0.3 the air thrown up by a breaking
+crest at t = 0.17 s (|w| = 4.0 m/s) sets the CFL bit, and the fixed-step sampling cannot cut dt.
 
 The balance is the stones' mean acceleration over their weight (``stats.force_balance``): the
 record's contact force is exact bookkeeping of the DEM's momentum (tests/test_stats.py), so
@@ -19,7 +21,7 @@ pytestmark = pytest.mark.slow
 
 
 def test_cloud_profiles_are_finite_and_forces_balance_the_weight():
-    r = cloud_reach(length=2.0, width=0.3, dx=0.02, dtype=jnp.float32)
+    r = cloud_reach(length=2.0, width=0.3, dx=0.02, cfl=0.25, dtype=jnp.float32)
     step = make_step(r.config)
     spin = round(1.0 / r.dt / 10)
     state, _ = stats.sample(step, r.config, r.params, r.state, n_records=spin, every=10)
