@@ -35,9 +35,9 @@ def viscous_uniform(padded, width, shapes, dx, nu):
     return tuple(nu * laplacian_padded(padded[c], width, shapes[c], dx) for c in range(3))
 
 
-def viscous_stress_divergence(padded, width, shapes, dx, mu_padded, rho_faces, diagonal: bool = False):
-    """(1/rho) div(mu_eff (grad u + grad u^T)) for each component [m/s^2]; with ``diagonal``,
-    also the largest nu_face = D dx^2 / 8 over the faces [m^2/s] (module docstring).
+def viscous_stress_divergence(padded, width, shapes, dx, mu_padded, rho_faces):
+    """(1/rho) div(mu_eff (grad u + grad u^T)) for each component [m/s^2], and the largest
+    nu_face = D dx^2 / 8 over the faces [m^2/s] (module docstring).
 
     Args:
       padded: velocity components padded by ``width`` (>= 1) ghost layers.
@@ -63,9 +63,8 @@ def viscous_stress_divergence(padded, width, shapes, dx, mu_padded, rho_faces, d
                 tau = mu * (window(U, width, zero, length) - window(U, width, offset(d, -1), length)
                             + window(A, width, zero, length) - window(A, width, offset(c, -1), length))
             acc = acc + diff(tau, d)
-            if diagonal:                       # the two stresses on either side of the face along d
-                coef = coef + mu.take(jnp.arange(n[d]), axis=d) + mu.take(jnp.arange(1, n[d] + 1), axis=d)
+            # the coefficients of the two stresses on either side of the face along d
+            coef = coef + mu.take(jnp.arange(n[d]), axis=d) + mu.take(jnp.arange(1, n[d] + 1), axis=d)
         out.append(acc / dx**2 / rho_faces[c])
-        if diagonal:
-            nu_face = jnp.maximum(nu_face, jnp.max(coef / rho_faces[c]) / 8.0)
-    return (tuple(out), nu_face) if diagonal else tuple(out)
+        nu_face = jnp.maximum(nu_face, jnp.max(coef / rho_faces[c]) / 8.0)
+    return tuple(out), nu_face

@@ -45,8 +45,7 @@ def explicit_acceleration(config, params, u, rho, mu, rho_f, viscous: bool = Fal
                                              params.mu_l / params.rho_l, dx, params.a_plus)
             nu_t = smagorinsky(padded, w, config.shape, dx, params.cs, damping)
             mu_eff = mu_eff + rho * nu_t
-        visc, nu_max = viscous_stress_divergence(padded, w, shapes, dx, pad_cells(mu_eff, kinds, 1), rho_f,
-                                                 diagonal=True)
+        visc, nu_max = viscous_stress_divergence(padded, w, shapes, dx, pad_cells(mu_eff, kinds, 1), rho_f)
     h = tuple(a + v + params.gravity[c] - params.pressure_gradient[c] / rho_f[c]
               for c, (a, v) in enumerate(zip(adv, visc)))
     return (h, nu_max, visc) if viscous else (h, nu_max)
