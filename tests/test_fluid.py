@@ -1,4 +1,6 @@
 """Momentum equation (2) and Smagorinsky model (3) against analytic solutions."""
+import dataclasses
+
 import jax.numpy as jnp
 import numpy as np
 import pytest
@@ -114,14 +116,13 @@ def test_les_stress_divergence_in_a_sheared_layer():
     np.testing.assert_allclose(change[True] / change[False], expect, rtol=1e-9)
 
 
-def _water_under_air(u_water, les=True):
-    """8 x 2 x 16 cells of 0.01 m, periodic in x and y, a no-slip bed: water 0.1 m deep
-    moving at ``u_water`` [m/s] along x under air at rest."""
-    import dataclasses
+def _water_under_air(u_water, les=True, depth_cells=10):
+    """8 x 2 x 16 cells of 0.01 m, periodic in x and y, a no-slip bed: water ``depth_cells``
+    cells deep moving at ``u_water`` [m/s] along x under air at rest."""
     cfg = sj.Config((8, 2, 16), boundaries=(scenes.PERIODIC, scenes.PERIODIC, (scenes.WALL[0], "free_slip")),
                     free_surface=True, les=les)
     p = sj.make_params(cfg, dx=0.01, dt=1e-3, rho=1000.0, mu=1e-3, rho_g=1.2, mu_g=1.8e-5, gravity=(0, 0, -9.81))
-    water = (np.arange(16) < 10)[None, None, :] * np.ones(cfg.shape)
+    water = (np.arange(16) < depth_cells)[None, None, :] * np.ones(cfg.shape)
     s = sj.init_state(cfg, p, liquid=jnp.asarray(water))
     return cfg, p, dataclasses.replace(s, u=(jnp.asarray(u_water * water),) + tuple(s.u[1:]))
 
@@ -148,9 +149,7 @@ def test_viscous_number_is_the_faces_and_sees_no_water_viscosity_in_the_air():
     of the edges lent them 6.6e-5)."""
     from stonejax.fluid import mixture, momentum
     for depth, expect, rtol in ((16, 1e-6, 1e-12), (10, 1.8e-5 / 1.2, 0.25)):
-        cfg, p, s = _water_under_air(0.0, les=False)
-        water = (np.arange(16) < depth)[None, None, :] * np.ones(cfg.shape)
-        s = sj.init_state(cfg, p, liquid=jnp.asarray(water))
+        cfg, p, s = _water_under_air(0.0, les=False, depth_cells=depth)
         rho, mu = mixture.properties(cfg, p, s)
         _, nu_max = momentum.explicit_acceleration(cfg, p, s.u, rho, mu, mixture.face_density(cfg, rho))
         print(f"water to cell {depth}: nu_face {float(nu_max):.3e} m^2/s")
