@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import csv
 import importlib.resources
+import math
 
 import jax.numpy as jnp
 import numpy as np
@@ -21,6 +22,14 @@ from ..state import init_state
 
 WALL = ("no_slip", "no_slip")
 PERIODIC = ("periodic", "periodic")
+
+
+def check_above(where: str, checks) -> None:
+    """Raise a ValueError naming the first of ``checks``, (name, value, low) triples, whose value
+    is not a finite number above ``low``; ``where``: the function checked."""
+    for name, v, low in checks:
+        if not (isinstance(v, (int, float)) and math.isfinite(v) and v > low):
+            raise ValueError(f"{where}: {name} = {v!r}: must be a number > {low}")
 
 
 def lid_driven_cavity(n: int, reynolds: float, lid_speed: float = 1.0, size: float = 1.0,

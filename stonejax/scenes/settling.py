@@ -25,6 +25,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from . import check_above
+
 
 MERGE = 0.15     # Coupling.merge_viscous of the settling scenes, calibrated here (README)
 
@@ -50,10 +52,8 @@ def settling_scene(re, *, d_over_dx=8.0, width=6.0, height=12.0, subcells=2, rat
     from ..stones import contact as ct
     from ..stones import dem, rigid, shapes
 
-    for name, v, low in (("re", re, 0.0), ("d_over_dx", d_over_dx, 1.0), ("width", width, 1.0),
-                         ("height", height, 3.0), ("ratio", ratio, 1.0), ("dt_scale", dt_scale, 0.0)):
-        if not (isinstance(v, (int, float)) and math.isfinite(v) and v > low):
-            raise ValueError(f"settling_scene: {name} = {v!r}: must be a number > {low}")
+    check_above("settling_scene", (("re", re, 0.0), ("d_over_dx", d_over_dx, 1.0), ("width", width, 1.0),
+                ("height", height, 3.0), ("ratio", ratio, 1.0), ("dt_scale", dt_scale, 0.0)))
     dtype = dtype or jnp.result_type(float)
     D = diameter
     dx = D / d_over_dx

@@ -24,6 +24,7 @@ import math
 import jax.numpy as jnp
 import numpy as np
 
+from . import check_above
 from .bounce import Bounce
 
 #: The case's numbers from the data file's header (Biegert, Vowinckel & Meiburg 2017, Table 1).
@@ -92,10 +93,8 @@ def wall_bounce(*, h: float = 0.5, E: float = 2e7, law: str = "hertz", velocity:
     if unknown:
         raise ValueError(f"wall_bounce: unknown case keys {sorted(unknown)}; valid: {sorted(GONDRET)}")
     c = {**GONDRET, **case}
-    for name, v, low in (("d_over_dx", d_over_dx, 1.0), ("width", width, 2.0), ("height", height, 2.0),
-                         ("cfl", cfl, 0.0)):
-        if not (isinstance(v, (int, float)) and math.isfinite(v) and v > low):
-            raise ValueError(f"wall_bounce: {name} = {v!r}: must be a number > {low}")
+    check_above("wall_bounce", (("d_over_dx", d_over_dx, 1.0), ("width", width, 2.0), ("height", height, 2.0),
+                ("cfl", cfl, 0.0)))
     dtype = dtype or jnp.result_type(float)
     D = c["diameter"]
     t, gap = load_gondret()
