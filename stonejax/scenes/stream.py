@@ -70,7 +70,8 @@ def stream_scene(d_over_dx: float = 5.0, *, speed: float = 2.0, diameter: float 
     dx = D / d_over_dx
     nx, ny = round(length * d_over_dx), round(width * d_over_dx)
     L, W = nx * dx, ny * dx
-    clumps = shapes.pad_shapes([shapes.from_spheres([((0.0, 0.0, 0.0), D / 2)])], rho_s=2650.0, dtype=dtype)
+    rho_s = 2650.0                  # a river stone's; held, it only weights the merge (5)
+    clumps = shapes.pad_shapes([shapes.from_spheres([((0.0, 0.0, 0.0), D / 2)])], rho_s=rho_s, dtype=dtype)
     dcfg = dem.DEMConfig(n_stones=1, capacity=1, lo=(0.0, 0.0, 0.0), hi=(L, W, W), cell=L / 4, skin=0.1 * dx,
                          max_neighbors=0, periodic=(True, False, False))
     side = ("free_slip", "free_slip")
@@ -79,12 +80,12 @@ def stream_scene(d_over_dx: float = 5.0, *, speed: float = 2.0, diameter: float 
                  coupling=coupling.Coupling(subcells=subcells, window=coupling.window_for(clumps, dx), force=force))
     dt = cfl * dx / (1.5 * speed)
     dp = dem.DEMParams(contact=ct.contact_params(dtype=dtype), clumps=clumps, gravity=jnp.zeros(3, dtype))
-    params = make_params(cfg, dx=dx, dt=dt, rho=rho, mu=rho * nu, rho_s=2650.0, stones=dp, gravity=(0.0, 0.0, 0.0),
+    params = make_params(cfg, dx=dx, dt=dt, rho=rho, mu=rho * nu, rho_s=rho_s, stones=dp, gravity=(0.0, 0.0, 0.0),
                          dtype=dtype)
     # off the cells' symmetry planes by a fraction of a cell, as a stone in a stream would be
     x0 = np.array([[0.3 * L, 0.5 * W + 0.1 * dx, 0.5 * W + 0.07 * dx]])
     ds = dem.init_state(dcfg, dp, rigid.init_body(x0, dtype=dtype))
-    state = init_state(cfg, params, velocity=lambda x, y, z: (speed + 0.0 * x, 0.0 * y, 0.0 * z), stones=ds)
+    state = init_state(cfg, params, velocity=lambda x, y, z: (speed, 0.0, 0.0), stones=ds)
     return cfg, params, state, {"re": speed * D / nu, "dt": dt, "dx": dx, "box": (L, W, W), "diameter": D,
                                 "speed": speed, "rho": rho}
 
@@ -118,10 +119,11 @@ def held_drag(d_over_dx: float = 5.0, *, settle: float = 3.0, **kw) -> dict:
     area = math.pi * D * D / 4
     q = 0.5 * rho * area
     sel = t > settle * D / U0
+    cd = fx / (q * ub ** 2)
     slope = np.polyfit(t[sel], ub[sel], 1)[0]
     u_mean = float(np.mean(ub[sel]))
-    tenths = [float(np.mean(c)) for c in np.array_split(fx / (q * ub ** 2), 10)]
-    return {"d_over_dx": d_over_dx, "re": info["re"], "cd_stone": float(np.mean(fx[sel] / (q * ub[sel] ** 2))),
+    tenths = [float(np.mean(c)) for c in np.array_split(cd, 10)]
+    return {"d_over_dx": d_over_dx, "re": info["re"], "cd_stone": float(np.mean(cd[sel])),
             "cd_water": float(-rho * L * W * W * slope / (q * u_mean ** 2)), "cd_standard": standard_drag(info["re"]),
             "cd_stone_by_tenth": tenths, "u_end": float(ub[-1]), "errors": int(state.errors), "steps": n,
             "cells": list(cfg.shape), "compile_s": compile_s, "wall_s": wall_s, "dt": info["dt"]}
