@@ -1,11 +1,13 @@
 """Throughput of the coupled channel step: the one-stone reach of the paper's channel
 (``stonejax.scenes.channel``: rough bed, VOF free surface, Smagorinsky LES, one stone with
-DEM substeps and the volume fluid force) at one or more cell sizes.
+DEM substeps and the balanced fluid force, the channel's) at one or more cell sizes.
 
 Measures, per cell size, the compile time (first call of a jitted scan of ``--steps`` steps,
 compilation included) apart from the run time (second call, timed with
 ``block_until_ready``), the time per step and the throughput in Mcell-steps/s, for the
-coupled step and for the same step with the stone held (no DEM substeps: the fluid's share).
+coupled step, for the same step with the stone held (no DEM substeps: the fluid's share), and
+for the coupled step with the volume force alone (the balanced force evaluates the exchange
+force too: its cost).
 No peer runs this scene: jax-cfd has no
 free surface or stones, LIGGGHTS no fluid (``fluid_step.py`` and ``dem_throughput.py`` time
 the two halves against them).
@@ -46,8 +48,10 @@ def main():
     for dx in (float(v) for v in args.dx.split(",")):
         r = channel_reach(length=args.length, width=args.width, dx=dx, dtype=dtype)
         cells = int(jnp.prod(jnp.asarray(r.config.shape)))
+        volume = dataclasses.replace(r.config.coupling, force="volume")
         variants = {"coupled": r.config,
-                    "stone_held": dataclasses.replace(r.config, move_stones=False)}
+                    "stone_held": dataclasses.replace(r.config, move_stones=False),
+                    "coupled_volume_force": dataclasses.replace(r.config, coupling=volume)}
         for name, cfg in variants.items():
             compile_s, wall, out = time_scan(make_step(cfg), r.state, r.params, args.steps)
             row = {"case": name, "dx": dx, "cells": list(r.config.shape), "n_sub": r.config.stones.n_sub,

@@ -1,6 +1,7 @@
 """Drag of a sphere held in a stream at the channel's Reynolds number, against cost: the drag
 coefficient that the stone feels (its fluid force, the volume integral (10)-(11) as in the
-channel, or the exchange force) and the one the water feels (its loss of momentum), against
+channel, the exchange force, or the balanced force: the volume integral with the water's excess
+loss handed back to it) and the one the water feels (its loss of momentum), against
 the standard drag curve, for D/dx from 2.25 (the 45 mm stones at 0.02 m cells) to 10.5 (the
 105 mm stones at the paper's 0.01 m cells).
 
@@ -9,7 +10,10 @@ a periodic box 10 D long with free-slip side walls 6 D apart (2.2 % blockage), L
 dt = cfl dx / (1.5 U); the means run from 3 D of travel to 0.9 box lengths.
 
 Run:  python benchmarks/stream_drag.py [--quick] [--cfl 0.25] [--force volume] [--out benchmarks/results]
-(--quick: D/dx up to 5.25). The last line printed is one JSON object with ``rows``.
+(--quick: D/dx up to 5.25; the chart is stream_drag.png, stream_drag_<force>.png for the other forces).
+The balanced force needs --cfl 0.2: the water it returns speeds the flow past the sphere to
+1.75 U in the impulsive start, over the CFL limit at 0.25. The last line printed is one JSON
+object with ``rows``.
 """
 import argparse
 import json
@@ -45,7 +49,7 @@ def chart(rows, out, force):
     ax.set_ylabel("C_D")
     ax.set_ylim(0.0, None)
     ax.set_title(f"Sphere held in a stream, Re {rows[0]['re']:.3g} (labels: run time)")
-    save(fig, ax, out, "stream_drag.png")
+    save(fig, ax, out, "stream_drag.png" if force == "volume" else f"stream_drag_{force}.png")
 
 
 def main():
@@ -53,7 +57,7 @@ def main():
     ap.add_argument("--quick", action="store_true", help="D/dx up to 5.25 only")
     ap.add_argument("--sizes", type=float, nargs="+", help="the D/dx values (default 2.25 3.75 5.25 7.5 10.5)")
     ap.add_argument("--cfl", type=float, default=0.25)
-    ap.add_argument("--force", default="volume", choices=["volume", "exchange"])
+    ap.add_argument("--force", default="volume", choices=["volume", "exchange", "balanced"])
     ap.add_argument("--out", default=os.path.join(os.path.dirname(__file__), "results"))
     args = ap.parse_args()
     sizes = args.sizes or ([2.25, 3.75, 5.25] if args.quick else [2.25, 3.75, 5.25, 7.5, 10.5])

@@ -41,6 +41,18 @@ rho (nu + nu_t) lap u over the stone's volume is evaluated:
   the stress on the fluid side of the surface; an a-weighted sum sees about half of it). It
   misses the momentum that the blend gives the water of the diffuse surface and so creates
   momentum (40 % of a moving sphere's in 60 steps); kept to compare with the paper.
+- "balanced" (``fluid_force`` on the stone, ``return_velocity`` to the water): the volume
+  force on the stone, and the water loses exactly that. Each step the difference R = E - F of
+  the exchange force E (what the step took from the water) and the volume force F (what the
+  stone gets) is handed back to the water at the next step's predictor, spread over the
+  viscous shell outside the stone (``return_velocity``). What the merge then takes back of it
+  is in the next E, so over n steps the water plus the stones change by R_0 - R_n: momentum is
+  conserved up to one step's residual. Why: at a few cells per diameter the merge (5) of the
+  diffuse surface takes from the water about twice the drag (a held sphere at D/dx = 3.75:
+  C_D 1.11 from the water's loss against 0.49 on the stone and 0.50 from the standard curve;
+  README, Known limits), and in a channel of many such stones that excess, not the stones'
+  drag, holds the water back. The torque is the volume force's; the angular momentum of the
+  difference is not returned.
 
 Torques are the same sums of (x_f - x_G) x (the force on each face). For still water P is
 hydrostatic outside the stone and both give Archimedes' rho_w g V.
@@ -62,7 +74,7 @@ from .boundaries import PERIODIC
 from .stones.rigid import quat_rotate, sphere_positions
 
 
-FORCES = ("exchange", "volume")
+FORCES = ("exchange", "volume", "balanced")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -95,6 +107,9 @@ class Coupling:
                 raise ValueError(f"Coupling.{name} = {r!r}: must be a number >= 0")
         if self.force not in FORCES:
             raise ValueError(f"Coupling.force = {self.force!r}: must be one of {FORCES}")
+        if self.force == "balanced" and self.viscous_shell <= 0:
+            raise ValueError(f"Coupling.viscous_shell = {self.viscous_shell!r}: the balanced force returns momentum "
+                             f"to the shell outside the stone and needs a shell > 0 cells")
 
 
 def window_for(clumps, dx, margin: int = 2) -> int:
@@ -335,6 +350,31 @@ def slip_speed(u_star, faces):
         slip = u_star[c] - mom / jnp.where(part, a_f, 1.0)
         top.append(jnp.max(jnp.where(part, jnp.abs(slip), 0.0)))
     return jnp.sqrt(sum(t * t for t in top))
+
+
+def return_velocity(config, windows, faces, residual, rho_fluid_faces, dx, dt):
+    """The velocity increment per component (face arrays) that hands ``residual`` dt back to
+    the fluid, ``residual`` (B, 3) [N] per stone (the balanced force of the module docstring).
+    Each stone's share goes to the faces of its viscous shell outside the stone, with the weight
+    w = max(s - a, 0) (s the grown stone's fraction, a the stone's): one velocity per stone and
+    component, du = R dt / sum(w rho_fl dx^3), on each face in proportion to w, so the fluid's
+    momentum grows by R dt exactly (boundary faces, set by their condition, take none)."""
+    origin = windows[0]
+    vol = dx ** 3
+    out = []
+    for c in range(3):
+        blocks, shell = faces[c][2], faces[c][4]
+        w = jnp.maximum(shell - blocks, 0.0)
+        # no weight outside a bounded domain (the scatter drops those faces) nor on its boundary
+        # faces, whose velocity the boundary condition sets
+        rf = jnp.broadcast_to(rho_fluid_faces[c], config.face_shape(c))
+        if config.boundaries[c][0] != PERIODIC:
+            rf = rf.at[(slice(None),) * c + (jnp.array([0, -1]),)].set(0.0)
+        rf = _gather(rf, config.boundaries, origin, blocks.shape[1:])
+        mass = jnp.sum(w * rf, axis=(1, 2, 3)) * vol                              # (B,)
+        du = residual[:, c] * dt / jnp.where(mass > 0, mass, 1.0)
+        out.append(_scatter(config.face_shape(c), config.boundaries, origin, w * du[:, None, None, None]))
+    return tuple(out)
 
 
 def _gather(field, kinds, origin, shape):

@@ -4,7 +4,9 @@ Fields of the fluid: face velocities u of (1)-(2), pressure P, the explicit acce
 of the previous step (for the second-order Adams-Bashforth predictor), and the solid
 fraction a of (4) where the scene has one. Bookkeeping: time, step count, the error
 bitmask with the first failing step and the stable time step there, the last CFL number
-and the last pressure-solve statistics.
+and the last pressure-solve statistics. With stones: their DEM state, the fluid force and
+torque of the last step, and for the balanced force (``coupling``) the momentum per second
+[N] still to be handed back to the water.
 """
 from __future__ import annotations
 
@@ -33,6 +35,7 @@ class State(eqx.Module):
     solve_residual: jax.Array
     stones: object = None
     fluid_force: object = None
+    force_return: object = None
 
 
 def _fraction_field(name, value, config, dtype, enabled, flag):
@@ -77,7 +80,7 @@ def init_state(config, params, velocity=None, pressure=None, solid=None, liquid=
     p = jnp.zeros(config.shape, dtype) if pressure is None else jnp.asarray(pressure, dtype)
     if p.shape != config.shape:
         raise ValueError(f"pressure.shape = {p.shape}: must be {config.shape}")
-    fluid_force = None
+    fluid_force = force_return = None
     if config.stones is not None:
         if stones is None or solid is not None:
             raise ValueError("stones: Config.stones needs the stones' DEMState (stones=...), and the solid "
@@ -91,6 +94,8 @@ def init_state(config, params, velocity=None, pressure=None, solid=None, liquid=
         solid = solid_fraction(config, config.coupling, stones.body, params.stones.clumps, params.dx,
                                params.bed_fraction)[0]
         fluid_force = (jnp.zeros_like(stones.body.x), jnp.zeros_like(stones.body.x))
+        if config.coupling.force == "balanced":
+            force_return = jnp.zeros_like(stones.body.x)
     elif stones is not None:
         raise ValueError("stones: given, but Config.stones is None")
     a = _fraction_field("solid", solid, config, dtype, config.solid_field, "solid_field")
@@ -99,4 +104,5 @@ def init_state(config, params, velocity=None, pressure=None, solid=None, liquid=
     return State(u=u, p=p, h_prev=tuple(jnp.zeros_like(c) for c in u), a=a, f=f, t=z(dtype),
                  step=z(jnp.int32), errors=z(jnp.int32), error_step=jnp.int32(-1),
                  dt_stable=jnp.asarray(jnp.inf, dtype), cfl=z(dtype),
-                 solve_iterations=z(jnp.int32), solve_residual=z(dtype), stones=stones, fluid_force=fluid_force)
+                 solve_iterations=z(jnp.int32), solve_residual=z(dtype), stones=stones, fluid_force=fluid_force,
+                 force_return=force_return)

@@ -8,13 +8,16 @@ Stages, in order, each under ``jax.named_scope``:
 1. ``properties``  rho and mu of the mixture, (4).
 2. ``predict``     advection, viscosity (nu + nu_t of (3)), gravity and the old pressure
                    gradient of (2) -> u*, second-order Adams-Bashforth.
-   ``impose_solid`` (with stones) the blend (5) of the rigid velocity into u*.
+   ``impose_solid`` (with stones) the blend (5) of the rigid velocity into u*; for the
+                   balanced force, first the last step's residual handed back to the
+                   water (``coupling.return_velocity``).
 3. ``project``     SMAC correction: solve div((1/rho) grad phi) = div u*/dt, u = u* -
                    (dt/rho) grad phi, P += phi; continuity (1).
    ``fluid_force`` (with stones) (10)-(11) per stone: the momentum the step moved
                    between the water and the stone's region (``coupling.exchange_force``,
                    the default), or the volume integral of the new pressure gradient and
-                   viscous force density (``Coupling(force="volume")``).
+                   viscous force density (``Coupling(force="volume")``), or that volume
+                   integral with the exchange's excess kept for the water ("balanced").
 4. ``advect_vof``  transport of the liquid fraction by (6) with the projected velocity
                    (only with ``Config.free_surface``).
 5. ``dem``         (with moving stones) contacts and (8)-(9) in DEM substeps, the fluid force
@@ -54,6 +57,8 @@ def make_step(config):
 
     def step(state: State, params) -> State:
         a, a_prev, stone_state, fluid_force = state.a, state.a, state.stones, state.fluid_force
+        force_return = state.force_return
+        mode = config.coupling.force if stones else None
         if stones:
             with jax.named_scope("solid_fraction"):
                 body, clumps = state.stones.body, params.stones.clumps
@@ -79,6 +84,11 @@ def make_step(config):
         if stones:
             with jax.named_scope("impose_solid"):
                 rho_fl_f = tuple(jnp.broadcast_to(r, s) for r, s in zip(rho_pf, config.face_shapes))
+                if mode == "balanced":
+                    back = coupling.return_velocity(config, windows, faces, force_return, rho_fl_f, params.dx,
+                                                    params.dt)
+                    u_star = apply_velocity_bc(tuple(v + d for v, d in zip(u_star, back)), kinds, params.inflow)
+                    u_pred = u_star
                 c = config.coupling.merge_viscous
                 relax = (c, params.mu_l / params.rho_l, params.dt, params.dx) if c else None
                 u_blend, share = coupling.blend(u_star, faces, params.rho_s, rho_fl_f, relax)
@@ -90,16 +100,19 @@ def make_step(config):
             u, phi, stats = project(config.pressure_solver, u_star, beta, kinds, params.dx, params.dt)
         if stones:
             with jax.named_scope("fluid_force"):
-                if config.coupling.force == "exchange":
+                if mode in ("exchange", "balanced"):
                     covered = tuple(n - p for p, n in zip(cell_to_faces(a_prev, kinds), cell_to_faces(a, kinds)))
-                    fluid_force = coupling.exchange_force(config, body, windows, faces, state.u, u_pred, u,
-                                                          params.rho_s, rho_pf, params.gravity, covered, params.dx,
-                                                          params.dt, merged)
-                else:
+                    exchange = coupling.exchange_force(config, body, windows, faces, state.u, u_pred, u,
+                                                       params.rho_s, rho_pf, params.gravity, covered, params.dx,
+                                                       params.dt, merged)
+                    fluid_force = exchange
+                if mode in ("volume", "balanced"):
                     gp = gradient(state.p + phi, kinds, params.dx)
                     pressure = tuple(-gp[c] - params.pressure_gradient[c] for c in range(3))
                     viscous = tuple(rho_pf[c] * visc[c] for c in range(3))
                     fluid_force = coupling.fluid_force(config, body, windows, faces, pressure, viscous, params.dx)
+                if mode == "balanced":       # what the water lost beyond the stone's gain, for the next step
+                    force_return = exchange[0] - fluid_force[0]
             if advance is not None:
                 stone_state = advance(state.stones, params.stones, params.dt, *fluid_force)
         f = state.f
@@ -135,6 +148,6 @@ def make_step(config):
             dt_stable=jnp.where(first, dt_stable.astype(state.dt_stable.dtype), state.dt_stable),
             cfl=cfl.astype(state.cfl.dtype), solve_iterations=stats.iterations.astype(jnp.int32),
             solve_residual=stats.residual.astype(state.solve_residual.dtype), stones=stone_state,
-            fluid_force=fluid_force)
+            fluid_force=fluid_force, force_return=force_return)
 
     return step

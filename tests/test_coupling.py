@@ -258,6 +258,10 @@ def test_bad_stone_input_is_refused():
         _scene(SPHERE, (0.005, 0.06, 0.06))
     with pytest.raises(ValueError, match=r"Coupling.subcells = 0"):
         coupling.Coupling(subcells=0)
+    with pytest.raises(ValueError, match=r"Coupling.force = 'drag'"):
+        coupling.Coupling(force="drag")
+    with pytest.raises(ValueError, match=r"Coupling.viscous_shell = 0: the balanced force .* needs a shell > 0"):
+        coupling.Coupling(force="balanced", viscous_shell=0)
     tiny = shapes.from_spheres([((0.0, 0.0, 0.0), 0.001)])
     with pytest.raises(ValueError, match=r"stone 0: nominal diameter .* below the cell size"):
         _scene(tiny, (0.06, 0.06, 0.06))
@@ -469,3 +473,30 @@ def test_bed_spheres_are_solid_in_the_fluid():
     # start (measured 4.3 % of the stream); without the bed in a it would be the stream
     assert np.abs(u_cells[a_bed > 0.999]).max() < 0.1 * 0.1
     assert np.abs(u_cells[a_bed == 0]).max() > 0.05
+
+
+def test_balanced_force_conserves_momentum_to_one_step_residual():
+    """The balanced force (``Coupling(force="balanced")``): the stone gets the volume integral
+    (10), and what the water lost beyond it, R, goes back to the water at the next step. So
+    water plus stone plus the residual still owed, R dt, stay at their start to round-off,
+    while the residual is not small (the volume force alone creates momentum, above)."""
+    cfg, params, st = _periodic_scene(2000.0, (0.1, 0.03, -0.02), gravity=G, force="balanced")
+    step = jax.jit(make_step(cfg))
+    p0 = _momentum(params, st)
+    scale = float(params.stones.clumps.mass[0]) * 0.1
+    dt = float(params.dt)
+    worst, owed = 0.0, 0.0
+    v_old = np.asarray(st.stones.body.v[0])
+    for _ in range(40):
+        new = step(st, params)
+        held = new.fluid_force[0][0]
+        # the stone's momentum changes by the volume force (there is no gravity along x, y)
+        dv = (np.asarray(new.stones.body.v[0]) - v_old) * float(params.stones.clumps.mass[0])
+        np.testing.assert_allclose(dv[:2], np.asarray(held)[:2] * dt, rtol=1e-9, atol=1e-14)
+        st, v_old = new, np.asarray(new.stones.body.v[0])
+        total = _momentum(params, st) + np.asarray(st.force_return[0, :2]) * dt
+        worst = max(worst, float(np.max(np.abs(total - p0))) / scale)
+        owed = max(owed, float(np.max(np.abs(st.force_return[0, :2]))) * dt / scale)
+    assert int(st.errors) == 0
+    assert worst < 1e-12
+    assert owed > 1e-3

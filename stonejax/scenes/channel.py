@@ -66,7 +66,7 @@ def channel_reach(*, length: float = 2.0, width: float = 0.3, dx: float = 0.02, 
                   top_range: float = 0.02, air: float = 0.5, shapes=("compact",), diameters=(0.06,),
                   rho_s: float = 2650.0, release_x: float = 0.3, E: float = 5e7, h: float = 0.11,
                   mu: float = 0.5, law: str = "linear", subcells: int = 2, cfl: float = 0.3,
-                  velocity: float | None = None, force: str = "volume", seed: int = 0, stones=None,
+                  velocity: float | None = None, force: str = "balanced", seed: int = 0, stones=None,
                   capacities=(16, 12, 16), open_ends: bool = False, top: str = "lid", dtype=None) -> Reach:
     """The periodic reach (module docstring): ``length`` x ``width`` [m] of bed, water to the
     Manning depth of ``discharge`` / ``channel_width`` over it, ``air`` x depth of air above.
@@ -75,9 +75,11 @@ def channel_reach(*, length: float = 2.0, width: float = 0.3, dx: float = 0.02, 
     spread across the width. E, h
     and mu: the contact law ``law`` (the paper's linear spring-dashpot by default, its Table
     1 h = 0.11). ``velocity``: the speed [m/s] that sizes dt = cfl dx / velocity (default twice
-    the Manning mean velocity). ``force``: the fluid force of ``coupling.Coupling``; the
-    volume integral (10)-(11) by default, since with the exchange force the stones hover over
-    the bed on an excess squeeze (README, the paper's channel). ``stones``: a callable
+    the Manning mean velocity). ``force``: the fluid force of ``coupling.Coupling``; by
+    default "balanced": the stones get the volume integral (10)-(11) (with the exchange force
+    they hover over the bed on an excess squeeze) and the water loses only that (with the
+    volume force alone it loses about twice as much at these cells and holds the stones back:
+    README, the paper's channel). ``stones``: a callable
     ``(length, width, bed_top, depth, dtype) -> (clumps, x, q[, clumps_unmasked])`` placing other stones, at
     rest (``cloud_reach``); ``shapes``, ``diameters`` and ``release_x`` are then unused.
     ``capacities``: the DEM's list capacities (partners per sphere, bed partners per sphere,
@@ -308,7 +310,7 @@ def from_spec(spec: dict, dtype=None):
                           discharge=c["discharge"], channel_width=c["channel_width"], air=c["air"], top=c["top"],
                           bed_radius=(b["radius_min"], b["radius_max"]), top_range=b["top_range"], seed=b["seed"],
                           shapes=tuple(s["shapes"]), diameters=tuple(s["diameters"]), rho_s=s["density"],
-                          release_x=s["release_x"], subcells=s["subcells"], law=k["law"], E=k["E"], h=k["h"],
+                          release_x=s["release_x"], subcells=s["subcells"], force=s["force"], law=k["law"], E=k["E"], h=k["h"],
                           mu=k["mu"], cfl=r["cfl"], dtype=dtype)
     run = {"dt": reach.dt, "steps": math.ceil(r["t_end"] / reach.dt - 1e-9),
            "stop_x": reach.config.shape[0] * float(reach.params.dx) - max(s["diameters"])}
@@ -373,7 +375,7 @@ def cloud_from_spec(spec: dict, dtype=None):
                         concentration=cl["concentration"], mass_per_area=cl["mass_per_area"] or None, length=c["length"], width=c["width"],
                         dx=c["dx"], slope=c["slope"], discharge=c["discharge"], channel_width=c["channel_width"],
                         air=c["air"], top=c["top"], bed_radius=(b["radius_min"], b["radius_max"]), top_range=b["top_range"],
-                        seed=b["seed"], rho_s=s["density"], subcells=s["subcells"], law=k["law"], E=k["E"],
+                        seed=b["seed"], rho_s=s["density"], subcells=s["subcells"], force=s["force"], law=k["law"], E=k["E"],
                         h=k["h"], mu=k["mu"], cfl=r["cfl"], dtype=dtype)
     run = {"dt": reach.dt, "steps": math.ceil(r["t_end"] / reach.dt - 1e-9), "stop_x": None,
            "stats": {"start": r["stats_start"], "bed_top": reach.bed_top}}
@@ -398,7 +400,7 @@ def fed_from_spec(spec: dict, dtype=None):
                               length=c["length"], width=c["width"], dx=c["dx"], slope=c["slope"],
                               discharge=c["discharge"], channel_width=c["channel_width"], air=c["air"], top=c["top"],
                               bed_radius=(b["radius_min"], b["radius_max"]), top_range=b["top_range"],
-                              seed=b["seed"], rho_s=s["density"], subcells=s["subcells"], law=k["law"], E=k["E"],
+                              seed=b["seed"], rho_s=s["density"], subcells=s["subcells"], force=s["force"], law=k["law"], E=k["E"],
                               h=k["h"], mu=k["mu"], cfl=r["cfl"], dtype=dtype)
     run = {"dt": reach.dt, "steps": math.ceil(r["t_end"] / reach.dt - 1e-9), "stop_x": None, "feed": feed}
     return reach.config, reach.params, reach.state, run

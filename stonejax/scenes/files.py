@@ -46,7 +46,8 @@ _CHANNEL_SCHEMA = {
     "bed": {"radius_min": (float, "> 0", 0.015), "radius_max": (float, "> 0", 0.025),
             "top_range": (float, ">= 0", 0.02), "seed": (int, ">= 0", 0)},
     "stones": {"shapes": ("shapes", None, ["compact"]), "diameters": ("positives", None, [0.06]),
-               "density": (float, "> 0", 2650.0), "release_x": (float, "> 0", 0.3), "subcells": (int, ">= 1", 2)},
+               "density": (float, "> 0", 2650.0), "release_x": (float, "> 0", 0.3), "subcells": (int, ">= 1", 2),
+               "force": (str, ("balanced", "volume", "exchange"), "balanced")},
     "contact": {"law": (str, ("linear", "hertz"), "linear"), "E": (float, "> 0", 5e7), "h": (float, "[0, 1)", 0.11),
                 "mu": (float, ">= 0", 0.5)},
     "run": {"t_end": (float, "> 0", 1.0), "cfl": (float, "> 0", 0.3), "seed": (int, ">= 0", 0)},
@@ -56,7 +57,7 @@ _CHANNEL_SCHEMA = {
 _CLOUD_SCHEMA = {
     **{k: v for k, v in _CHANNEL_SCHEMA.items() if k not in ("stones", "run")},
     "stones": {"shapes": ("shapes", None, ["compact", "disc", "blade", "rod"]), "density": (float, "> 0", 2650.0),
-               "subcells": (int, ">= 1", 2)},
+               "subcells": (int, ">= 1", 2), "force": _CHANNEL_SCHEMA["stones"]["force"]},
     "cloud": {"grain_sizes": ("grain_sizes", None, [[0.045, 0.25], [0.075, 0.40], [0.105, 0.35]]),
               "concentration": (float, "(0, 1)", 0.015), "mass_per_area": (float, ">= 0", 0.0)},
     "run": {"t_end": (float, "> 0", 2.0), "cfl": (float, "> 0", 0.3), "seed": (int, ">= 0", 0),

@@ -6,7 +6,11 @@ The stone's drag with the volume integral (10)-(11), the channel's force, is wit
 curve at the resolutions of the channel's stones. The water loses more than twice that: the
 merge (5) takes the momentum of the water that enters the stone's diffuse surface, which no
 pressure or viscous force on the stone carries (README, Known limits); the exchange force is
-that momentum, so with it the stone and the water agree and both are too large.
+that momentum, so with it the stone and the water agree and both are too large. The balanced
+force (the channel's) gives the stone the volume integral and hands the water's excess back
+to it: the stone's drag stays within 20 % of the curve and the water loses what the stone
+gains (at CFL 0.2: the returned momentum speeds the flow past the sphere, over the CFL limit
+at 0.25 in the impulsive start).
 """
 import jax.numpy as jnp
 import pytest
@@ -16,8 +20,8 @@ from stonejax.scenes.stream import held_drag
 pytestmark = pytest.mark.slow
 
 
-def _run(d_over_dx, force="volume"):
-    r = held_drag(d_over_dx, force=force, dtype=jnp.float32)
+def _run(d_over_dx, force="volume", cfl=0.25):
+    r = held_drag(d_over_dx, force=force, cfl=cfl, dtype=jnp.float32)
     assert r["errors"] == 0, f"D/dx {d_over_dx}: error bits {r['errors']}"
     print(f"D/dx {d_over_dx:g}, {force} force: C_D on the stone {r['cd_stone']:.3f}, on the water "
           f"{r['cd_water']:.3f}, standard {r['cd_standard']:.3f} ({r['wall_s']:.0f} s)")
@@ -45,3 +49,9 @@ def test_exchange_force_is_the_water_s_loss_of_momentum():
                                        "surface: the water loses 2.2 times the stone's drag (README, Known limits)")
 def test_water_loses_what_the_stone_gains_with_the_volume_force(coarse):
     assert coarse["cd_water"] == pytest.approx(coarse["cd_stone"], rel=0.2)
+
+
+def test_balanced_force_gives_the_water_s_loss_to_the_stone_at_the_standard_drag():
+    r = _run(3.75, "balanced", cfl=0.2)
+    assert r["cd_water"] == pytest.approx(r["cd_stone"], rel=0.01)
+    assert r["cd_stone"] == pytest.approx(r["cd_standard"], rel=0.2)
