@@ -464,7 +464,7 @@ def main(argv=None):
                            "lid-driven cavity at Re 100 against Ghia et al. (1982)")
     demo.add_argument("--out", default="stonejax-demo", help="output folder (default: stonejax-demo)")
     demo.add_argument("--n", type=int, default=48, help="cavity: cells across (default 48)")
-    demo.add_argument("--t-end", type=float, default=1.0, help="one_stone: physical time [s] (default 1)")
+    demo.add_argument("--t-end", type=float, default=0.8, help="one_stone: physical time [s] (default 0.8)")
     run = sub.add_parser("run", help="run a scene file and write snapshots, the trajectory and a summary")
     run.add_argument("scene", help="a built-in scene name or a .toml file")
     run.add_argument("--out", default=None, help="output folder (default: the scene's name)")

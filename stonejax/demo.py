@@ -46,7 +46,7 @@ def run_demo(out_dir="stonejax-demo", n=48, reynolds=100, t_end=12.0):
     return dev
 
 
-def run_one_stone(out_dir="stonejax-demo", t_end=1.0, length=2.0):
+def run_one_stone(out_dir="stonejax-demo", t_end=0.8, length=2.0):
     """The default demo: the ``one_stone`` scene (a shaped stone released on the rough bed of
     the paper's 1:20 channel carrying 0.5 m3/s) on a ``length`` m reach for ``t_end`` s in
     float32; writes snapshots, ``fields.xdmf``, ``trajectory.csv`` and ``trajectory.png`` and
