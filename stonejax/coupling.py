@@ -51,8 +51,9 @@ rho (nu + nu_t) lap u over the stone's volume is evaluated:
   diffuse surface takes from the water about twice the drag (a held sphere at D/dx = 3.75:
   C_D 1.11 from the water's loss against 0.49 on the stone and 0.50 from the standard curve;
   README, Known limits), and in a channel of many such stones that excess, not the stones'
-  drag, holds the water back. The torque is the volume force's; the angular momentum of the
-  difference is not returned.
+  drag, holds the water back. The torque is treated alike: the stone gets the volume torque
+  and the difference of the exchange torque goes back with R, as a rotation of the shell's
+  water, so the water's angular momentum about the stone changes by the stone's torque only.
 
 Torques are the same sums of (x_f - x_G) x (the force on each face). For still water P is
 hydrostatic outside the stone and both give Archimedes' rho_w g V.
@@ -352,18 +353,31 @@ def slip_speed(u_star, faces):
     return jnp.sqrt(sum(t * t for t in top))
 
 
-def return_velocity(config, windows, faces, residual, rho_fluid_faces, dx, dt):
-    """The velocity increment per component (face arrays) that hands ``residual`` dt back to
-    the fluid, ``residual`` (B, 3) [N] per stone (the balanced force of the module docstring).
+def return_velocity(config, body, windows, faces, residual, rho_fluid_faces, dx, dt, ridge: float = 1e-7):
+    """The velocity increment per component (face arrays) that hands the residual force and
+    torque ``residual`` = (R, T), (B, 3) each [N, N m], back to the fluid over one step (the
+    balanced force of the module docstring): the fluid's momentum grows by R dt exactly and its
+    angular momentum about each stone's centre by T dt (to the relative ``ridge``).
+
     Each stone's share goes to the faces of its viscous shell outside the stone, with the weight
-    w = max(s - a, 0) (s the grown stone's fraction, a the stone's): one velocity per stone and
-    component, du = R dt / sum(w rho_fl dx^3), on each face in proportion to w, so the fluid's
-    momentum grows by R dt exactly (boundary faces, set by their condition, take none)."""
+    w = max(s - a, 0) (s the grown stone's fraction, a the stone's), as a rigid motion of the
+    shell's water, per face of component c
+
+        du = w (alpha_c + (beta x r')_c),   r' = x_f - x_G - (the shell's centroid of c),
+
+    alpha_c = R_c dt / m_c (m_c = sum w rho_fl dx^3) the uniform part, which carries R, and beta
+    a rotation about the centroids of the shell's faces, which carries no momentum: it solves
+    J beta = T dt - (the uniform part's angular momentum), J = sum w rho_fl dx^3 g g^T with
+    g = r' x e_c, positive definite for a shell around the stone (``ridge`` times its mean
+    eigenvalue is added, so a shell cut to a plane by the bed stays solvable). Boundary faces,
+    set by their condition, take none."""
     origin = windows[0]
+    force, torque = residual
     vol = dx ** 3
-    out = []
+    eye = jnp.eye(3, dtype=body.x.dtype)
+    parts, J, spin = [], 0.0, -torque * dt
     for c in range(3):
-        blocks, shell = faces[c][2], faces[c][4]
+        blocks, xf, shell = faces[c][2], faces[c][3], faces[c][4]
         w = jnp.maximum(shell - blocks, 0.0)
         # no weight outside a bounded domain (the scatter drops those faces) nor on its boundary
         # faces, whose velocity the boundary condition sets
@@ -371,10 +385,23 @@ def return_velocity(config, windows, faces, residual, rho_fluid_faces, dx, dt):
         if config.boundaries[c][0] != PERIODIC:
             rf = rf.at[(slice(None),) * c + (jnp.array([0, -1]),)].set(0.0)
         rf = _gather(rf, config.boundaries, origin, blocks.shape[1:])
-        mass = jnp.sum(w * rf, axis=(1, 2, 3)) * vol                              # (B,)
-        du = residual[:, c] * dt / jnp.where(mass > 0, mass, 1.0)
-        out.append(_scatter(config.face_shape(c), config.boundaries, origin, w * du[:, None, None, None]))
-    return tuple(out)
+        w = jnp.where(rf > 0, w, 0.0)
+        m = w * rf * vol                                                             # (B, w, w, w)
+        mass = jnp.sum(m, axis=(1, 2, 3))                                            # (B,)
+        safe = jnp.where(mass > 0, mass, 1.0)
+        alpha = force[:, c] * dt / safe
+        r = xf - body.x[:, None, None, None, :]
+        centroid = jnp.sum(m[..., None] * r, axis=(1, 2, 3)) / safe[:, None]        # (B, 3)
+        g = jnp.cross(r - centroid[:, None, None, None, :], eye[c])                  # r' x e_c
+        J = J + jnp.einsum("b...i,b...j,b...->bij", g, g, m)
+        spin = spin + jnp.cross(centroid, eye[c]) * (mass * alpha)[:, None]          # uniform part's
+        parts.append((w, alpha, g))
+    scale = jnp.trace(J, axis1=1, axis2=2) / 3.0
+    J = J + (ridge * scale + jnp.where(scale > 0, 0.0, 1.0))[:, None, None] * eye
+    beta = jnp.linalg.solve(J, -spin[..., None])[..., 0]                             # (B, 3)
+    return tuple(_scatter(config.face_shape(c), config.boundaries, origin,
+                          w * (alpha[:, None, None, None] + jnp.einsum("b...i,bi->b...", g, beta)))
+                 for c, (w, alpha, g) in enumerate(parts))
 
 
 def _gather(field, kinds, origin, shape):

@@ -5,8 +5,8 @@ of the previous step (for the second-order Adams-Bashforth predictor), and the s
 fraction a of (4) where the scene has one. Bookkeeping: time, step count, the error
 bitmask with the first failing step and the stable time step there, the last CFL number
 and the last pressure-solve statistics. With stones: their DEM state, the fluid force and
-torque of the last step, and for the balanced force (``coupling``) the momentum per second
-[N] still to be handed back to the water.
+torque of the last step, and for the balanced force (``coupling``) the force and torque
+[N, N m] still to be handed back to the water.
 """
 from __future__ import annotations
 
@@ -95,7 +95,7 @@ def init_state(config, params, velocity=None, pressure=None, solid=None, liquid=
                                params.bed_fraction)[0]
         fluid_force = (jnp.zeros_like(stones.body.x), jnp.zeros_like(stones.body.x))
         if config.coupling.force == "balanced":
-            force_return = jnp.zeros_like(stones.body.x)
+            force_return = (jnp.zeros_like(stones.body.x), jnp.zeros_like(stones.body.x))
     elif stones is not None:
         raise ValueError("stones: given, but Config.stones is None")
     a = _fraction_field("solid", solid, config, dtype, config.solid_field, "solid_field")

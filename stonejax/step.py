@@ -85,8 +85,8 @@ def make_step(config):
             with jax.named_scope("impose_solid"):
                 rho_fl_f = tuple(jnp.broadcast_to(r, s) for r, s in zip(rho_pf, config.face_shapes))
                 if mode == "balanced":
-                    back = coupling.return_velocity(config, windows, faces, force_return, rho_fl_f, params.dx,
-                                                    params.dt)
+                    back = coupling.return_velocity(config, body, windows, faces, force_return, rho_fl_f,
+                                                    params.dx, params.dt)
                     u_star = apply_velocity_bc(tuple(v + d for v, d in zip(u_star, back)), kinds, params.inflow)
                     u_pred = u_star
                 c = config.coupling.merge_viscous
@@ -112,7 +112,7 @@ def make_step(config):
                     viscous = tuple(rho_pf[c] * visc[c] for c in range(3))
                     fluid_force = coupling.fluid_force(config, body, windows, faces, pressure, viscous, params.dx)
                 if mode == "balanced":       # what the water lost beyond the stone's gain, for the next step
-                    force_return = exchange[0] - fluid_force[0]
+                    force_return = (exchange[0] - fluid_force[0], exchange[1] - fluid_force[1])
             if advance is not None:
                 stone_state = advance(state.stones, params.stones, params.dt, *fluid_force)
         f = state.f

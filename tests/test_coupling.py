@@ -475,6 +475,36 @@ def test_bed_spheres_are_solid_in_the_fluid():
     assert np.abs(u_cells[a_bed == 0]).max() > 0.05
 
 
+@pytest.mark.parametrize("height", [0.5, 0.22])
+def test_returned_velocity_carries_the_residual_force_and_torque(height):
+    """``return_velocity`` hands back R dt as momentum exactly and T dt as angular momentum
+    about the stone's centre (to the ridge of its solve, 1e-7), for a stone in open water and
+    for one whose shell is cut by the box's floor (z = height x box; the floor's faces take
+    nothing), where the uniform part alone has a moment about the centre."""
+    cfg, params, st = _periodic_scene(2000.0, (0.0, 0.0, 0.0))
+    body = dataclasses.replace(st.stones.body, x=st.stones.body.x.at[0, 2].set(height * 16 * 0.005))
+    dx, dt = float(params.dx), float(params.dt)
+    _, windows = coupling.solid_fraction(cfg, cfg.coupling, body, params.stones.clumps, params.dx)
+    faces = coupling.face_terms(cfg, body, windows, params.dx)
+    rho = tuple(jnp.full(cfg.face_shape(c), RHO) for c in range(3))
+    R = jnp.asarray([[0.3, -0.2, 0.5]])
+    T = jnp.asarray([[2e-3, 1e-3, -3e-3]])
+    du = coupling.return_velocity(cfg, body, windows, faces, (R, T), rho, params.dx, params.dt)
+    p = np.asarray([float(jnp.sum(du[c])) * RHO * dx ** 3 for c in range(3)])
+    np.testing.assert_allclose(p, np.asarray(R[0]) * dt, rtol=1e-12)
+    L = np.zeros(3)
+    for c in range(3):
+        x = np.stack(np.meshgrid(*[(np.arange(cfg.face_shape(c)[a]) + (0.0 if a == c else 0.5)) * dx
+                                   for a in range(3)], indexing="ij"), -1) - np.asarray(body.x[0])
+        L += np.cross(x, np.eye(3)[c]).reshape(-1, 3).T @ (np.asarray(du[c]).ravel() * RHO * dx ** 3)
+    np.testing.assert_allclose(L, np.asarray(T[0]) * dt, rtol=1e-6)
+    if height < 0.3:   # the floor's faces (z = 0) are set by their condition and take none
+        assert float(jnp.max(jnp.abs(du[2][:, :, 0]))) == 0.0
+    # without the torque the uniform part alone: its moment is not the torque asked for
+    du0 = coupling.return_velocity(cfg, body, windows, faces, (R, 0 * T), rho, params.dx, params.dt)
+    assert float(jnp.max(jnp.abs(du0[0] - du[0]))) > 0
+
+
 def test_balanced_force_conserves_momentum_to_one_step_residual():
     """The balanced force (``Coupling(force="balanced")``): the stone gets the volume integral
     (10), and what the water lost beyond it, R, goes back to the water at the next step. So
@@ -494,9 +524,9 @@ def test_balanced_force_conserves_momentum_to_one_step_residual():
         dv = (np.asarray(new.stones.body.v[0]) - v_old) * float(params.stones.clumps.mass[0])
         np.testing.assert_allclose(dv[:2], np.asarray(held)[:2] * dt, rtol=1e-9, atol=1e-14)
         st, v_old = new, np.asarray(new.stones.body.v[0])
-        total = _momentum(params, st) + np.asarray(st.force_return[0, :2]) * dt
+        total = _momentum(params, st) + np.asarray(st.force_return[0][0, :2]) * dt
         worst = max(worst, float(np.max(np.abs(total - p0))) / scale)
-        owed = max(owed, float(np.max(np.abs(st.force_return[0, :2]))) * dt / scale)
+        owed = max(owed, float(np.max(np.abs(st.force_return[0][0, :2]))) * dt / scale)
     assert int(st.errors) == 0
     assert worst < 1e-12
     assert owed > 1e-3
