@@ -505,6 +505,54 @@ def test_returned_velocity_carries_the_residual_force_and_torque(height):
     assert float(jnp.max(jnp.abs(du0[0] - du[0]))) > 0
 
 
+def _spin_budget(force, steps=30):
+    """A sphere spinning at 20 rad/s about y in still water (``_periodic_scene``): the change
+    over ``steps`` of the water's angular momentum about its centre, of the stone's, and the
+    torque still owed times dt [kg m^2/s], y components."""
+    cfg, params, st = _periodic_scene(2000.0, (0.0, 0.0, 0.0), force=force)
+    body = dataclasses.replace(st.stones.body, omega=jnp.asarray([[0.0, 20.0, 0.0]]))
+    st = dataclasses.replace(st, stones=dataclasses.replace(st.stones, body=body))
+    step = jax.jit(make_step(cfg))
+    dx = float(params.dx)
+
+    def water(s):
+        x0, a, total = np.asarray(s.stones.body.x[0]), np.asarray(s.a), 0.0
+        for c in (0, 2):                                   # L_y = z u - x w
+            a_f = 0.5 * (a + np.roll(a, 1, c))
+            if c == 2:
+                a_f = np.concatenate([a_f, a_f[:, :, :1]], axis=2)
+            pos = (np.arange(cfg.face_shape(c)[2 - c]) + (0.0 if c == 2 else 0.5)) * dx - x0[2 - c]
+            arm = pos[None, None, :] if c == 0 else -pos[:, None, None]
+            total += float(np.sum(arm * (1 - a_f) * np.asarray(s.u[c]))) * RHO * dx ** 3
+        return total
+
+    inertia = float(params.stones.clumps.inertia[0, 1])      # principal moments: a sphere's are equal
+    w0 = float(st.stones.body.omega[0, 1])
+    for _ in range(steps):
+        st = step(st, params)
+    assert int(st.errors) == 0
+    owed = 0.0 if st.force_return is None else float(st.force_return[1][0, 1]) * float(params.dt)
+    return water(st), inertia * (float(st.stones.body.omega[0, 1]) - w0), owed
+
+
+@pytest.mark.slow              # a minute: two programs to compile
+def test_balanced_force_returns_the_angular_momentum_the_volume_torque_misses():
+    """With the volume torque the water near a spinning sphere gains many times the angular
+    momentum the sphere loses (the merge (5) spins the diffuse surface); the balanced force
+    returns the difference, and water plus stone plus the torque owed change by under a tenth
+    of what the volume force creates (the walls' pressure and the grid keep some: with the
+    exchange force, which conserves by construction, about 1e-6 of 2.3e-5 exchanged)."""
+    water_v, stone_v, _ = _spin_budget("volume")
+    water_b, stone_b, owed_b = _spin_budget("balanced")
+    created_v = water_v + stone_v
+    created_b = water_b + stone_b + owed_b
+    print(f"volume: water {water_v:.3e}, stone {stone_v:.3e}; balanced: water {water_b:.3e}, stone {stone_b:.3e}, "
+          f"owed {owed_b:.3e}")
+    assert stone_v < 0 and stone_b < 0
+    assert created_v > 10 * abs(stone_v)               # the volume force's water spins up 26 times more
+    assert abs(created_b) < 0.1 * created_v
+
+
 def test_balanced_force_conserves_momentum_to_one_step_residual():
     """The balanced force (``Coupling(force="balanced")``): the stone gets the volume integral
     (10), and what the water lost beyond it, R, goes back to the water at the next step. So
