@@ -9,6 +9,9 @@ channel's resolution of four cells per diameter, against the standard drag curve
   F_SN(U) = 3 pi mu D U (1 + 0.15 Re(U)^0.687). The box slows the sphere by the factor
   f = U(8 D) / U(24 D) of ``benchmarks/settling_walls.py`` (D/dx = 4, the merge (5)):
   0.922, 0.983 and 0.991 at Re 1, 10 and 100, and U / f is taken for the unbounded velocity.
+  At Re 100 the step is halved (``dt_scale`` 0.5) for all three: the volume force's sphere
+  falls fast enough to trip the CFL bit at the scene's step. A run that sets an error bit is
+  printed with its bits and left out of the chart.
 - Re 1.5e5: the sphere held in a stream of ``benchmarks/stream_drag.py`` at D/dx = 3.75
   (``scenes.stream``, CFL 0.15), C_D on the stone against the standard curve.
 
@@ -35,6 +38,7 @@ from stonejax.scenes.stream import held_drag  # noqa: E402
 FORCES = ("exchange", "volume", "balanced")
 WIDTH = 8.0
 BOX_FACTOR = {1.0: 0.922, 10.0: 0.983, 100.0: 0.991}   # U(8 D) / U(24 D), settling_walls_cpu1.txt
+DT_SCALE = {1.0: 1.0, 10.0: 1.0, 100.0: 0.5}
 
 
 def drag_ratio_settling(re, u_over_usn):
@@ -49,7 +53,7 @@ def chart(rows, out):
         return
     fig, ax = fa
     for force, mark in zip(FORCES, "os^"):
-        sel = [r for r in rows if r["force"] == force]
+        sel = [r for r in rows if r["force"] == force and not r["errors"]]
         ax.semilogx([r["re"] for r in sel], [r["drag_ratio"] for r in sel], mark + "-", label=f"{force} force")
     ax.axhline(1.0, color="k", lw=0.8, ls="--", label="standard curve")
     ax.set_xlabel("sphere Reynolds number")
@@ -67,21 +71,18 @@ def main():
     for re in (1.0, 10.0, 100.0):
         for force in FORCES:
             r = settling(re, d_over_dx=4.0, width=WIDTH, height=HEIGHT[re], merge=0.0, force=force,
-                         dtype=jnp.float32)
-            if r["errors"]:
-                raise RuntimeError(f"settling Re {re:g}, {force}: error bits {r['errors']}")
+                         dt_scale=DT_SCALE[re], dtype=jnp.float32)
             u = r["u_over_usn"] / BOX_FACTOR[re]
-            rows.append({"scene": "settling", "re": re, "force": force, "d_over_dx": 4.0, "u_over_usn": u,
-                         "drag_ratio": drag_ratio_settling(re, u), "steps": r["steps"],
+            rows.append({"scene": "settling", "re": re, "force": force, "d_over_dx": 4.0, "dt_scale": DT_SCALE[re],
+                         "u_over_usn": u, "drag_ratio": drag_ratio_settling(re, u), "errors": r["errors"],
+                         "steps": r["steps"],
                          "compile_s": r["compile_s"], "wall_s": r["wall_s"]})
             print(json.dumps(rows[-1]), flush=True)
     for force in FORCES:
         r = held_drag(3.75, cfl=0.15, force=force, dtype=jnp.float32)
-        if r["errors"]:
-            raise RuntimeError(f"held sphere, {force}: error bits {r['errors']}")
         rows.append({"scene": "held in a stream", "re": r["re"], "force": force, "d_over_dx": 3.75,
                      "cd_stone": r["cd_stone"], "cd_water": r["cd_water"], "cd_standard": r["cd_standard"],
-                     "drag_ratio": r["cd_stone"] / r["cd_standard"], "steps": r["steps"],
+                     "drag_ratio": r["cd_stone"] / r["cd_standard"], "errors": r["errors"], "steps": r["steps"],
                      "compile_s": r["compile_s"], "wall_s": r["wall_s"]})
         print(json.dumps(rows[-1]), flush=True)
     chart(rows, args.out)

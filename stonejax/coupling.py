@@ -51,9 +51,11 @@ rho (nu + nu_t) lap u over the stone's volume is evaluated:
   diffuse surface takes from the water about twice the drag (a held sphere at D/dx = 3.75:
   C_D 1.11 from the water's loss against 0.49 on the stone and 0.50 from the standard curve;
   README, Known limits), and in a channel of many such stones that excess, not the stones'
-  drag, holds the water back. The torque is treated alike: the stone gets the volume torque
-  and the difference of the exchange torque goes back with R, as a rotation of the shell's
-  water, so the water's angular momentum about the stone changes by the stone's torque only.
+  drag, holds the water back. The stone's torque is the volume torque. With
+  ``Coupling.return_torque`` the difference of the exchange torque goes back with R too, as a
+  rotation of the shell's water, so the water's angular momentum about the stone changes by the
+  stone's torque only; off by default: at two cells per stone (the channel's small stones) the
+  rotation of a thin shell drives water jets (README, Known limits).
 
 Torques are the same sums of (x_f - x_G) x (the force on each face). For still water P is
 hydrostatic outside the stone and both give Archimedes' rho_w g V.
@@ -94,6 +96,7 @@ class Coupling:
     min_density_ratio: float = 0.2
     viscous_shell: float = 1.0
     force: str = "exchange"
+    return_torque: bool = False
     merge_viscous: float = 0.0
     max_merge_cells: float = 3.0
 
@@ -106,6 +109,11 @@ class Coupling:
             r = getattr(self, name)
             if not (isinstance(r, (int, float)) and math.isfinite(r) and r >= 0):
                 raise ValueError(f"Coupling.{name} = {r!r}: must be a number >= 0")
+        if not isinstance(self.return_torque, bool):
+            raise ValueError(f"Coupling.return_torque = {self.return_torque!r}: must be True or False")
+        if self.return_torque and self.force != "balanced":
+            raise ValueError(f"Coupling.return_torque = True with force = {self.force!r}: only the balanced force "
+                             f"returns a residual")
         if self.force not in FORCES:
             raise ValueError(f"Coupling.force = {self.force!r}: must be one of {FORCES}")
         if self.force == "balanced" and self.viscous_shell <= 0:
@@ -369,13 +377,14 @@ def return_velocity(config, body, windows, faces, residual, rho_fluid_faces, dx,
     a rotation about the centroids of the shell's faces, which carries no momentum: it solves
     J beta = T dt - (the uniform part's angular momentum), J = sum w rho_fl dx^3 g g^T with
     g = r' x e_c, positive definite for a shell around the stone (``ridge`` times its mean
-    eigenvalue is added, so a shell cut to a plane by the bed stays solvable). Boundary faces,
-    set by their condition, take none."""
+    eigenvalue is added, so a shell cut to a plane by the bed stays solvable). T = None: the
+    uniform part alone (``Coupling.return_torque`` off). Boundary faces, set by their condition,
+    take none."""
     origin = windows[0]
     force, torque = residual
     vol = dx ** 3
     eye = jnp.eye(3, dtype=body.x.dtype)
-    parts, J, spin = [], 0.0, -torque * dt
+    parts, J, spin = [], 0.0, 0.0 if torque is None else -torque * dt
     for c in range(3):
         blocks, xf, shell = faces[c][2], faces[c][3], faces[c][4]
         w = jnp.maximum(shell - blocks, 0.0)
@@ -390,12 +399,18 @@ def return_velocity(config, body, windows, faces, residual, rho_fluid_faces, dx,
         mass = jnp.sum(m, axis=(1, 2, 3))                                            # (B,)
         safe = jnp.where(mass > 0, mass, 1.0)
         alpha = force[:, c] * dt / safe
+        if torque is None:
+            parts.append((w, alpha, None))
+            continue
         r = xf - body.x[:, None, None, None, :]
         centroid = jnp.sum(m[..., None] * r, axis=(1, 2, 3)) / safe[:, None]        # (B, 3)
         g = jnp.cross(r - centroid[:, None, None, None, :], eye[c])                  # r' x e_c
         J = J + jnp.einsum("b...i,b...j,b...->bij", g, g, m)
         spin = spin + jnp.cross(centroid, eye[c]) * (mass * alpha)[:, None]          # uniform part's
         parts.append((w, alpha, g))
+    if torque is None:
+        return tuple(_scatter(config.face_shape(c), config.boundaries, origin, w * alpha[:, None, None, None])
+                     for c, (w, alpha, _) in enumerate(parts))
     scale = jnp.trace(J, axis1=1, axis2=2) / 3.0
     J = J + (ridge * scale + jnp.where(scale > 0, 0.0, 1.0))[:, None, None] * eye
     beta = jnp.linalg.solve(J, -spin[..., None])[..., 0]                             # (B, 3)

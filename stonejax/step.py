@@ -85,7 +85,8 @@ def make_step(config):
             with jax.named_scope("impose_solid"):
                 rho_fl_f = tuple(jnp.broadcast_to(r, s) for r, s in zip(rho_pf, config.face_shapes))
                 if mode == "balanced":
-                    back = coupling.return_velocity(config, body, windows, faces, force_return, rho_fl_f,
+                    owed = force_return if config.coupling.return_torque else (force_return[0], None)
+                    back = coupling.return_velocity(config, body, windows, faces, owed, rho_fl_f,
                                                     params.dx, params.dt)
                     u_star = apply_velocity_bc(tuple(v + d for v, d in zip(u_star, back)), kinds, params.inflow)
                     u_pred = u_star

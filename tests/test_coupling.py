@@ -130,7 +130,7 @@ def test_heavy_sphere_sinks_and_light_one_rises(force):
 
 
 def _periodic_scene(rho_s, v0, *, n=16, dx=0.005, D=0.03, dt=2e-3, gravity=0.0, force="exchange", merge=0.0,
-                    mu=1e-2):
+                    mu=1e-2, return_torque=False):
     """A sphere moving through water in a box periodic along x and y between free-slip walls
     in z (no wall can push along x or y)."""
     clumps = shapes.pad_shapes([shapes.from_spheres([((0.0, 0.0, 0.0), D / 2)])], rho_s=rho_s)
@@ -139,7 +139,7 @@ def _periodic_scene(rho_s, v0, *, n=16, dx=0.005, D=0.03, dt=2e-3, gravity=0.0, 
     per, fs = ("periodic",) * 2, ("free_slip",) * 2
     cfg = sj.Config(shape=(n, n, n), boundaries=(per, per, fs), stones=dcfg,
                     coupling=coupling.Coupling(subcells=2, force=force, window=coupling.window_for(clumps, dx),
-                                               merge_viscous=merge))
+                                               merge_viscous=merge, return_torque=return_torque))
     g = (0.0, 0.0, -gravity)
     dp = dem.DEMParams(contact=ct.contact_params(), clumps=clumps, gravity=jnp.asarray(g))
     params = sj.make_params(cfg, dx=dx, dt=dt, rho=RHO, mu=mu, rho_s=rho_s, gravity=g, stones=dp)
@@ -262,6 +262,10 @@ def test_bad_stone_input_is_refused():
         coupling.Coupling(force="drag")
     with pytest.raises(ValueError, match=r"Coupling.viscous_shell = 0: the balanced force .* needs a shell > 0"):
         coupling.Coupling(force="balanced", viscous_shell=0)
+    with pytest.raises(ValueError, match=r"Coupling.return_torque = True with force = 'volume'"):
+        coupling.Coupling(force="volume", return_torque=True)
+    with pytest.raises(ValueError, match=r"Coupling.return_torque = 'yes': must be True or False"):
+        coupling.Coupling(force="balanced", return_torque="yes")
     tiny = shapes.from_spheres([((0.0, 0.0, 0.0), 0.001)])
     with pytest.raises(ValueError, match=r"stone 0: nominal diameter .* below the cell size"):
         _scene(tiny, (0.06, 0.06, 0.06))
@@ -500,16 +504,19 @@ def test_returned_velocity_carries_the_residual_force_and_torque(height):
     np.testing.assert_allclose(L, np.asarray(T[0]) * dt, rtol=1e-6)
     if height < 0.3:   # the floor's faces (z = 0) are set by their condition and take none
         assert float(jnp.max(jnp.abs(du[2][:, :, 0]))) == 0.0
-    # without the torque the uniform part alone: its moment is not the torque asked for
-    du0 = coupling.return_velocity(cfg, body, windows, faces, (R, 0 * T), rho, params.dx, params.dt)
-    assert float(jnp.max(jnp.abs(du0[0] - du[0]))) > 0
+    # without the torque (``Coupling.return_torque`` off) the uniform part alone: the same
+    # momentum, one velocity per stone and component on the shell's faces
+    du0 = coupling.return_velocity(cfg, body, windows, faces, (R, None), rho, params.dx, params.dt)
+    p0 = np.asarray([float(jnp.sum(du0[c])) * RHO * dx ** 3 for c in range(3)])
+    np.testing.assert_allclose(p0, np.asarray(R[0]) * dt, rtol=1e-12)
+    assert float(jnp.max(jnp.abs(du0[0] - du[0]))) > 1e-3 * float(jnp.max(jnp.abs(du0[0])))
 
 
-def _spin_budget(force, steps=30):
+def _spin_budget(force, steps=30, return_torque=False):
     """A sphere spinning at 20 rad/s about y in still water (``_periodic_scene``): the change
     over ``steps`` of the water's angular momentum about its centre, of the stone's, and the
     torque still owed times dt [kg m^2/s], y components."""
-    cfg, params, st = _periodic_scene(2000.0, (0.0, 0.0, 0.0), force=force)
+    cfg, params, st = _periodic_scene(2000.0, (0.0, 0.0, 0.0), force=force, return_torque=return_torque)
     body = dataclasses.replace(st.stones.body, omega=jnp.asarray([[0.0, 20.0, 0.0]]))
     st = dataclasses.replace(st, stones=dataclasses.replace(st.stones, body=body))
     step = jax.jit(make_step(cfg))
@@ -538,12 +545,13 @@ def _spin_budget(force, steps=30):
 @pytest.mark.slow              # a minute: two programs to compile
 def test_balanced_force_returns_the_angular_momentum_the_volume_torque_misses():
     """With the volume torque the water near a spinning sphere gains many times the angular
-    momentum the sphere loses (the merge (5) spins the diffuse surface); the balanced force
-    returns the difference, and water plus stone plus the torque owed change by under a tenth
-    of what the volume force creates (the walls' pressure and the grid keep some: with the
-    exchange force, which conserves by construction, about 1e-6 of 2.3e-5 exchanged)."""
+    momentum the sphere loses (the merge (5) spins the diffuse surface); the balanced force with
+    ``Coupling.return_torque`` returns the difference, and water plus stone plus the torque owed
+    change by under a tenth of what the volume force creates (the walls' pressure and the grid
+    keep some: with the exchange force, which conserves by construction, about 1e-6 of 2.3e-5
+    exchanged)."""
     water_v, stone_v, _ = _spin_budget("volume")
-    water_b, stone_b, owed_b = _spin_budget("balanced")
+    water_b, stone_b, owed_b = _spin_budget("balanced", return_torque=True)
     created_v = water_v + stone_v
     created_b = water_b + stone_b + owed_b
     print(f"volume: water {water_v:.3e}, stone {stone_v:.3e}; balanced: water {water_b:.3e}, stone {stone_b:.3e}, "
