@@ -2,6 +2,7 @@
 torque (10)-(11): Archimedes for a held sphere and clump, a neutrally buoyant sphere at rest,
 bad input."""
 import dataclasses
+import functools
 
 import jax
 import jax.numpy as jnp
@@ -479,6 +480,16 @@ def test_bed_spheres_are_solid_in_the_fluid():
     assert np.abs(u_cells[a_bed == 0]).max() > 0.05
 
 
+@functools.partial(jax.jit, static_argnums=0)
+def _returned(cfg, body, clumps, dx, dt, R, T):
+    """The velocities that ``return_velocity`` hands back for the residual (R, T) and for R
+    alone, for the stones at ``body`` (one program: eager, these take three times as long)."""
+    _, windows = coupling.solid_fraction(cfg, cfg.coupling, body, clumps, dx)
+    faces = coupling.face_terms(cfg, body, windows, dx)
+    rho = tuple(jnp.full(cfg.face_shape(c), RHO, body.x.dtype) for c in range(3))
+    return tuple(coupling.return_velocity(cfg, body, windows, faces, res, rho, dx, dt) for res in ((R, T), (R, None)))
+
+
 @pytest.mark.parametrize("height", [0.5, 0.22])
 def test_returned_velocity_carries_the_residual_force_and_torque(height):
     """``return_velocity`` hands back R dt as momentum exactly and T dt as angular momentum
@@ -488,12 +499,9 @@ def test_returned_velocity_carries_the_residual_force_and_torque(height):
     cfg, params, st = _periodic_scene(2000.0, (0.0, 0.0, 0.0))
     body = dataclasses.replace(st.stones.body, x=st.stones.body.x.at[0, 2].set(height * 16 * 0.005))
     dx, dt = float(params.dx), float(params.dt)
-    _, windows = coupling.solid_fraction(cfg, cfg.coupling, body, params.stones.clumps, params.dx)
-    faces = coupling.face_terms(cfg, body, windows, params.dx)
-    rho = tuple(jnp.full(cfg.face_shape(c), RHO) for c in range(3))
     R = jnp.asarray([[0.3, -0.2, 0.5]])
     T = jnp.asarray([[2e-3, 1e-3, -3e-3]])
-    du = coupling.return_velocity(cfg, body, windows, faces, (R, T), rho, params.dx, params.dt)
+    du, du0 = _returned(cfg, body, params.stones.clumps, params.dx, params.dt, R, T)
     p = np.asarray([float(jnp.sum(du[c])) * RHO * dx ** 3 for c in range(3)])
     np.testing.assert_allclose(p, np.asarray(R[0]) * dt, rtol=1e-12)
     L = np.zeros(3)
@@ -506,7 +514,6 @@ def test_returned_velocity_carries_the_residual_force_and_torque(height):
         assert float(jnp.max(jnp.abs(du[2][:, :, 0]))) == 0.0
     # without the torque (``Coupling.return_torque`` off) the uniform part alone: the same
     # momentum, one velocity per stone and component on the shell's faces
-    du0 = coupling.return_velocity(cfg, body, windows, faces, (R, None), rho, params.dx, params.dt)
     p0 = np.asarray([float(jnp.sum(du0[c])) * RHO * dx ** 3 for c in range(3)])
     np.testing.assert_allclose(p0, np.asarray(R[0]) * dt, rtol=1e-12)
     assert float(jnp.max(jnp.abs(du0[0] - du[0]))) > 1e-3 * float(jnp.max(jnp.abs(du0[0])))
