@@ -59,7 +59,7 @@ def chart(rows, out):
     ax.set_xlabel("sphere Reynolds number")
     ax.set_ylabel("drag on the stone / standard curve")
     ax.set_ylim(0.0, None)
-    ax.set_title("Four cells per diameter: settling (Re 1-100), held in a stream (1.5e5)")
+    ax.set_title("D/dx = 4: settling (Re 1-100), held in a stream (Re 1.5e5)", fontsize=10)
     save(fig, ax, out, "force_regimes.png")
 
 
