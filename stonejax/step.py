@@ -113,7 +113,9 @@ def make_step(config):
                     viscous = tuple(rho_pf[c] * visc[c] for c in range(3))
                     fluid_force = coupling.fluid_force(config, body, windows, faces, pressure, viscous, params.dx)
                 if mode == "balanced":       # what the water lost beyond the stone's gain, for the next step
-                    force_return = (exchange[0] - fluid_force[0], exchange[1] - fluid_force[1])
+                    spin = exchange[1] - fluid_force[1]
+                    force_return = (exchange[0] - fluid_force[0],
+                                    spin if config.coupling.return_torque else jnp.zeros_like(spin))
             if advance is not None:
                 stone_state = advance(state.stones, params.stones, params.dt, *fluid_force)
         f = state.f
