@@ -15,7 +15,7 @@ channel's resolution of four cells per diameter, against the standard drag curve
 - Re 1.5e5: the sphere held in a stream of ``benchmarks/stream_drag.py`` at D/dx = 3.75
   (``scenes.stream``, CFL 0.15), C_D on the stone against the standard curve.
 
-Run:  python benchmarks/force_regimes.py [--out benchmarks/results]   (about 15 minutes on one core)
+Run:  python benchmarks/force_regimes.py [--out benchmarks/results]   (25 minutes on the 2-core CPU beside other work)
 Prints one JSON row per run and, last, one JSON object with ``rows``; the chart is
 force_regimes.png.
 """
