@@ -44,16 +44,23 @@ rho (nu + nu_t) lap u over the stone's volume is evaluated:
 - "balanced" (``fluid_force`` on the stone, ``return_velocity`` to the water): the volume
   force on the stone, and the water loses exactly that. Each step the difference R = E - F of
   the exchange force E (what the step took from the water) and the volume force F (what the
-  stone gets) is handed back to the water at the next step's predictor, spread over the
-  viscous shell outside the stone (``return_velocity``). What the merge then takes back of it
-  is in the next E, so over n steps the water plus the stones change by R_0 - R_n: momentum is
-  conserved up to one step's residual. Why: at a few cells per diameter the merge (5) of the
+  stone gets) is handed back to the water at the next step's predictor, spread over the clear
+  water of the stone's window (``Coupling.return_region = "window"``: the faces of its window
+  that hold no solid, neither stone nor bed; ``return_velocity``). What the merge then takes
+  back of it is in the next E, so over n steps the water plus the stones change by R_0 - R_n:
+  momentum is conserved up to one step's residual. The window, not the viscous shell just
+  outside the stone (``return_region = "shell"``, the first form): the shell's faces are partly
+  solid and the water returned there flows straight back through the stone's diffuse surface,
+  where the merge takes it again. That loop pumped the water beside a small stone into jets: at
+  0.015 m cells in the cloud reach R reached 77 times a 45 mm stone's weight, against 0.9 for
+  its force F, with the water 0.034 m from its centre at 5.8 m/s, and a held sphere's water
+  passed it at 1.75 U (README, Known limits). Why: at a few cells per diameter the merge (5) of the
   diffuse surface takes from the water about twice the drag (a held sphere at D/dx = 3.75:
   C_D 1.11 from the water's loss against 0.49 on the stone and 0.50 from the standard curve;
   README, Known limits), and in a channel of many such stones that excess, not the stones'
   drag, holds the water back. The stone's torque is the volume torque. With
   ``Coupling.return_torque`` the difference of the exchange torque goes back with R too, as a
-  rotation of the shell's water, so the water's angular momentum about the stone changes by the
+  rotation of the return region's water, so the water's angular momentum about the stone changes by the
   stone's torque only; off by default: at two cells per stone (the channel's small stones) the
   rotation of a thin shell drives water jets (README, Known limits).
 
@@ -78,13 +85,16 @@ from .stones.rigid import quat_rotate, sphere_positions
 
 
 FORCES = ("exchange", "volume", "balanced")
+RETURN_REGIONS = ("shell", "window")
 
 
 @dataclasses.dataclass(frozen=True)
 class Coupling:
     """Static choices of the coupling: ``subcells`` n per cell edge (>= 1), the stone
     window in cells per axis (>= 2), and ``min_density_ratio``: a stone whose density is
-    below this fraction of the water's sets the LIGHT_STONE error bit.
+    below this fraction of the water's sets the LIGHT_STONE error bit. ``force`` chooses the
+    fluid force (module docstring); with "balanced", ``return_region`` ("window", default, or
+    "shell") is where the water's excess goes back and ``return_torque`` whether its torque does.
 
     The limit is measured (README): the fluid force is explicit in the stone's update, so
     the first step after release has no added mass (its acceleration errs by rho_w / (2 rho_s));
@@ -97,6 +107,7 @@ class Coupling:
     viscous_shell: float = 1.0
     force: str = "exchange"
     return_torque: bool = False
+    return_region: str = "window"
     merge_viscous: float = 0.0
     max_merge_cells: float = 3.0
 
@@ -114,11 +125,14 @@ class Coupling:
         if self.return_torque and self.force != "balanced":
             raise ValueError(f"Coupling.return_torque = True with force = {self.force!r}: only the balanced force "
                              f"returns a residual")
+        if self.return_region not in RETURN_REGIONS:
+            raise ValueError(f"Coupling.return_region = {self.return_region!r}: must be one of {RETURN_REGIONS}")
         if self.force not in FORCES:
             raise ValueError(f"Coupling.force = {self.force!r}: must be one of {FORCES}")
-        if self.force == "balanced" and self.viscous_shell <= 0:
-            raise ValueError(f"Coupling.viscous_shell = {self.viscous_shell!r}: the balanced force returns momentum "
-                             f"to the shell outside the stone and needs a shell > 0 cells")
+        if self.force == "balanced" and self.return_region == "shell" and self.viscous_shell <= 0:
+            raise ValueError(f"Coupling.viscous_shell = {self.viscous_shell!r}: the balanced force with "
+                             f"return_region = 'shell' returns momentum to the shell outside the stone and needs "
+                             f"a shell > 0 cells")
 
 
 def window_for(clumps, dx, margin: int = 2) -> int:
@@ -361,23 +375,26 @@ def slip_speed(u_star, faces):
     return jnp.sqrt(sum(t * t for t in top))
 
 
-def return_velocity(config, body, windows, faces, residual, rho_fluid_faces, dx, dt, ridge: float = 1e-7):
+def return_velocity(config, body, windows, faces, residual, rho_fluid_faces, dx, dt, ridge: float = 1e-7,
+                    region: str = "window"):
     """The velocity increment per component (face arrays) that hands the residual force and
     torque ``residual`` = (R, T), (B, 3) each [N, N m], back to the fluid over one step (the
     balanced force of the module docstring): the fluid's momentum grows by R dt exactly and its
     angular momentum about each stone's centre by T dt (to the relative ``ridge``).
 
-    Each stone's share goes to the faces of its viscous shell outside the stone, with the weight
-    w = max(s - a, 0) (s the grown stone's fraction, a the stone's), as a rigid motion of the
-    shell's water, per face of component c
+    Each stone's share goes to the faces of its ``region``: "window" (default), every face of
+    the stone's window that holds no solid (w = 1 where the face fraction of all stones and the
+    bed is 0, else 0); "shell", the faces of its viscous shell outside the stone, with the weight
+    w = max(s - a, 0) (s the grown stone's fraction, a the stone's). The share goes as a rigid
+    motion of the region's water, per face of component c
 
-        du = w (alpha_c + (beta x r')_c),   r' = x_f - x_G - (the shell's centroid of c),
+        du = w (alpha_c + (beta x r')_c),   r' = x_f - x_G - (the region's centroid of c),
 
     alpha_c = R_c dt / m_c (m_c = sum w rho_fl dx^3) the uniform part, which carries R, and beta
-    a rotation about the centroids of the shell's faces, which carries no momentum: it solves
+    a rotation about the centroids of the region's faces, which carries no momentum: it solves
     J beta = T dt - (the uniform part's angular momentum), J = sum w rho_fl dx^3 g g^T with
-    g = r' x e_c, positive definite for a shell around the stone (``ridge`` times its mean
-    eigenvalue is added, so a shell cut to a plane by the bed stays solvable). T = None: the
+    g = r' x e_c, positive definite for a region around the stone (``ridge`` times its mean
+    eigenvalue is added, so a region cut to a plane by the bed stays solvable). T = None: the
     uniform part alone (``Coupling.return_torque`` off). Boundary faces, set by their condition,
     take none."""
     origin = windows[0]
@@ -387,7 +404,11 @@ def return_velocity(config, body, windows, faces, residual, rho_fluid_faces, dx,
     parts, J, spin = [], 0.0, 0.0 if torque is None else -torque * dt
     for c in range(3):
         blocks, xf, shell = faces[c][2], faces[c][3], faces[c][4]
-        w = jnp.maximum(shell - blocks, 0.0)
+        if region == "window":       # the window's clear water: no stone, no bed
+            solid = _gather(faces[c][0], config.boundaries, origin, blocks.shape[1:])
+            w = jnp.where(solid > 0, 0.0, 1.0)
+        else:
+            w = jnp.maximum(shell - blocks, 0.0)
         # no weight outside a bounded domain (the scatter drops those faces) nor on its boundary
         # faces, whose velocity the boundary condition sets
         rf = jnp.broadcast_to(rho_fluid_faces[c], config.face_shape(c))

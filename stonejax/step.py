@@ -87,7 +87,8 @@ def make_step(config):
                 if mode == "balanced":
                     owed = force_return if config.coupling.return_torque else (force_return[0], None)
                     back = coupling.return_velocity(config, body, windows, faces, owed, rho_fl_f,
-                                                    params.dx, params.dt)
+                                                    params.dx, params.dt,
+                                                    region=config.coupling.return_region)
                     u_star = apply_velocity_bc(tuple(v + d for v, d in zip(u_star, back)), kinds, params.inflow)
                     u_pred = u_star
                 c = config.coupling.merge_viscous

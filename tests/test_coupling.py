@@ -262,11 +262,13 @@ def test_bad_stone_input_is_refused():
     with pytest.raises(ValueError, match=r"Coupling.force = 'drag'"):
         coupling.Coupling(force="drag")
     with pytest.raises(ValueError, match=r"Coupling.viscous_shell = 0: the balanced force .* needs a shell > 0"):
-        coupling.Coupling(force="balanced", viscous_shell=0)
+        coupling.Coupling(force="balanced", viscous_shell=0, return_region="shell")
     with pytest.raises(ValueError, match=r"Coupling.return_torque = True with force = 'volume'"):
         coupling.Coupling(force="volume", return_torque=True)
     with pytest.raises(ValueError, match=r"Coupling.return_torque = 'yes': must be True or False"):
         coupling.Coupling(force="balanced", return_torque="yes")
+    with pytest.raises(ValueError, match=r"Coupling.return_region = 'shelf': must be one of \('shell', 'window'\)"):
+        coupling.Coupling(force="balanced", return_region="shelf")
     tiny = shapes.from_spheres([((0.0, 0.0, 0.0), 0.001)])
     with pytest.raises(ValueError, match=r"stone 0: nominal diameter .* below the cell size"):
         _scene(tiny, (0.06, 0.06, 0.06))
@@ -480,28 +482,35 @@ def test_bed_spheres_are_solid_in_the_fluid():
     assert np.abs(u_cells[a_bed == 0]).max() > 0.05
 
 
-@functools.partial(jax.jit, static_argnums=0)
-def _returned(cfg, body, clumps, dx, dt, R, T):
+@functools.partial(jax.jit, static_argnums=(0, 7))
+def _returned(cfg, body, clumps, dx, dt, R, T, region):
     """The velocities that ``return_velocity`` hands back for the residual (R, T) and for R
-    alone, for the stones at ``body`` (one program: eager, these take three times as long)."""
+    alone, for the stones at ``body``, and the face solid fractions (one program: eager, these
+    take three times as long)."""
     _, windows = coupling.solid_fraction(cfg, cfg.coupling, body, clumps, dx)
     faces = coupling.face_terms(cfg, body, windows, dx)
     rho = tuple(jnp.full(cfg.face_shape(c), RHO, body.x.dtype) for c in range(3))
-    return tuple(coupling.return_velocity(cfg, body, windows, faces, res, rho, dx, dt) for res in ((R, T), (R, None)))
+    return (tuple(coupling.return_velocity(cfg, body, windows, faces, res, rho, dx, dt, region=region)
+                  for res in ((R, T), (R, None))), tuple(f[0] for f in faces))
 
 
-@pytest.mark.parametrize("height", [0.5, 0.22])
-def test_returned_velocity_carries_the_residual_force_and_torque(height):
+@pytest.mark.parametrize("height, region", [(0.5, "window"), (0.22, "window"), (0.22, "shell")])
+def test_returned_velocity_carries_the_residual_force_and_torque(height, region):
     """``return_velocity`` hands back R dt as momentum exactly and T dt as angular momentum
     about the stone's centre (to the ridge of its solve, 1e-7), for a stone in open water and
-    for one whose shell is cut by the box's floor (z = height x box; the floor's faces take
-    nothing), where the uniform part alone has a moment about the centre."""
+    for one whose region is cut by the box's floor (z = height x box; the floor's faces take
+    nothing), where the uniform part alone has a moment about the centre. The window's
+    return puts nothing on a face that holds any solid."""
     cfg, params, st = _periodic_scene(2000.0, (0.0, 0.0, 0.0))
     body = dataclasses.replace(st.stones.body, x=st.stones.body.x.at[0, 2].set(height * 16 * 0.005))
     dx, dt = float(params.dx), float(params.dt)
     R = jnp.asarray([[0.3, -0.2, 0.5]])
     T = jnp.asarray([[2e-3, 1e-3, -3e-3]])
-    du, du0 = _returned(cfg, body, params.stones.clumps, params.dx, params.dt, R, T)
+    (du, du0), solid = _returned(cfg, body, params.stones.clumps, params.dx, params.dt, R, T, region)
+    if region == "window":
+        for c in range(3):
+            assert float(jnp.max(jnp.abs(jnp.where(solid[c] > 0, du0[c], 0.0)))) == 0.0
+            assert float(jnp.sum(solid[c] > 0)) > 0
     p = np.asarray([float(jnp.sum(du[c])) * RHO * dx ** 3 for c in range(3)])
     np.testing.assert_allclose(p, np.asarray(R[0]) * dt, rtol=1e-12)
     L = np.zeros(3)
