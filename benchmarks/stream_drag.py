@@ -11,9 +11,11 @@ dt = cfl dx / (1.5 U); the means run from 3 D of travel to 0.9 box lengths.
 
 Run:  python benchmarks/stream_drag.py [--quick] [--cfl 0.25] [--force volume] [--out benchmarks/results]
 (--quick: D/dx up to 5.25; the chart is stream_drag.png, stream_drag_<force>.png for the other forces).
-The balanced force needs --cfl 0.2: the water it returns speeds the flow past the sphere to
-1.75 U in the impulsive start, over the CFL limit at 0.25. The last line printed is one JSON
-object with ``rows``.
+The balanced force runs at the default --cfl 0.25 with its window return (the default
+``Coupling.return_region``); with ``return_region = "shell"`` it needed 0.15: the water returned
+to the shell sped the flow past the sphere to 1.75 U in the impulsive start
+(results/stream_drag_balanced_shell_cpu1.txt). The last line printed is one JSON object with
+``rows``.
 """
 import argparse
 import json

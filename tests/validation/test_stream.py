@@ -8,9 +8,10 @@ merge (5) takes the momentum of the water that enters the stone's diffuse surfac
 pressure or viscous force on the stone carries (README, Known limits); the exchange force is
 that momentum, so with it the stone and the water agree and both are too large. The balanced
 force (the channel's) gives the stone the volume integral and hands the water's excess back
-to it: the stone's drag stays within 20 % of the curve and the water loses what the stone
-gains (at CFL 0.2: the returned momentum speeds the flow past the sphere, over the CFL limit
-at 0.25 in the impulsive start).
+to it, over the clear water of the stone's window: at D/dx = 3.75 and the scene's CFL 0.25
+the stone's drag is within 5 % of the curve (measured: 1.8 %) and the water loses what the
+stone gains. Returned to the viscous shell instead (``Coupling.return_region = "shell"``), the
+momentum sped the flow past the sphere over the CFL limit at 0.25 in the impulsive start.
 """
 import jax.numpy as jnp
 import pytest
@@ -52,6 +53,6 @@ def test_water_loses_what_the_stone_gains_with_the_volume_force(coarse):
 
 
 def test_balanced_force_gives_the_water_s_loss_to_the_stone_at_the_standard_drag():
-    r = _run(3.75, "balanced", cfl=0.2)
+    r = _run(3.75, "balanced")
     assert r["cd_water"] == pytest.approx(r["cd_stone"], rel=0.01)
-    assert r["cd_stone"] == pytest.approx(r["cd_standard"], rel=0.2)
+    assert r["cd_stone"] == pytest.approx(r["cd_standard"], rel=0.05)
