@@ -383,8 +383,9 @@ def return_velocity(config, body, windows, faces, residual, rho_fluid_faces, dx,
     angular momentum about each stone's centre by T dt (to the relative ``ridge``).
 
     Each stone's share goes to the faces of its ``region``: "window" (default), every face of
-    the stone's window that holds no solid (w = 1 where the face fraction of all stones and the
-    bed is 0, else 0); "shell", the faces of its viscous shell outside the stone, with the weight
+    the stone's window that holds no solid, by density (w = rho_fl / max rho_fl over the window
+    where the face fraction of all stones and the bed is 0, else 0: the water, not the air over
+    it, whose velocity a share by volume would jerk as much); "shell", the faces of its viscous shell outside the stone, with the weight
     w = max(s - a, 0) (s the grown stone's fraction, a the stone's). The share goes as a rigid
     motion of the region's water, per face of component c
 
@@ -416,6 +417,8 @@ def return_velocity(config, body, windows, faces, residual, rho_fluid_faces, dx,
             rf = rf.at[(slice(None),) * c + (jnp.array([0, -1]),)].set(0.0)
         rf = _gather(rf, config.boundaries, origin, blocks.shape[1:])
         w = jnp.where(rf > 0, w, 0.0)
+        if region == "window":       # by density: the air over a free surface takes almost none
+            w = w * rf / jnp.maximum(jnp.max(rf, axis=(1, 2, 3), keepdims=True), 1e-30)
         m = w * rf * vol                                                             # (B, w, w, w)
         mass = jnp.sum(m, axis=(1, 2, 3))                                            # (B,)
         safe = jnp.where(mass > 0, mass, 1.0)
