@@ -15,7 +15,7 @@ channel's resolution of four cells per diameter, against the standard drag curve
 - Re 1.5e5: the sphere held in a stream of ``benchmarks/stream_drag.py`` at D/dx = 3.75
   (``scenes.stream``, CFL 0.15), C_D on the stone against the standard curve.
 
-Run:  python benchmarks/force_regimes.py [--out benchmarks/results]   (25 minutes on the 2-core CPU beside other work)
+Run:  python benchmarks/force_regimes.py [--forces balanced] [--out benchmarks/results]   (25 minutes on the 2-core CPU beside other work)
 Prints one JSON row per run and, last, one JSON object with ``rows``; the chart is
 force_regimes.png.
 """
@@ -66,10 +66,11 @@ def chart(rows, out):
 def main():
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--out", default=os.path.join(os.path.dirname(__file__), "results"))
+    ap.add_argument("--forces", nargs="+", choices=FORCES, default=list(FORCES), help="the forces to run (default all)")
     args = ap.parse_args()
     rows = []
     for re in (1.0, 10.0, 100.0):
-        for force in FORCES:
+        for force in args.forces:
             r = settling(re, d_over_dx=4.0, width=WIDTH, height=HEIGHT[re], merge=0.0, force=force,
                          dt_scale=DT_SCALE[re], dtype=jnp.float32)
             u = r["u_over_usn"] / BOX_FACTOR[re]
@@ -78,7 +79,7 @@ def main():
                          "steps": r["steps"],
                          "compile_s": r["compile_s"], "wall_s": r["wall_s"]})
             print(json.dumps(rows[-1]), flush=True)
-    for force in FORCES:
+    for force in args.forces:
         r = held_drag(3.75, cfl=0.15, force=force, dtype=jnp.float32)
         rows.append({"scene": "held in a stream", "re": r["re"], "force": force, "d_over_dx": 3.75,
                      "cd_stone": r["cd_stone"], "cd_water": r["cd_water"], "cd_standard": r["cd_standard"],
