@@ -46,7 +46,7 @@ rho (nu + nu_t) lap u over the stone's volume is evaluated:
   the exchange force E (what the step took from the water) and the volume force F (what the
   stone gets) is handed back to the water at the next step's predictor, spread over the clear
   water of the stone's window (``Coupling.return_region = "window"``: the faces of its window
-  that hold no solid, neither stone nor bed; ``return_velocity``). What the merge then takes
+  that hold no solid, neither stone nor bed, by density; ``return_velocity``). What the merge then takes
   back of it is in the next E, so over n steps the water plus the stones change by R_0 - R_n:
   momentum is conserved up to one step's residual. The window, not the viscous shell just
   outside the stone (``return_region = "shell"``, the first form): the shell's faces are partly
@@ -61,8 +61,9 @@ rho (nu + nu_t) lap u over the stone's volume is evaluated:
   drag, holds the water back. The stone's torque is the volume torque. With
   ``Coupling.return_torque`` the difference of the exchange torque goes back with R too, as a
   rotation of the return region's water, so the water's angular momentum about the stone changes by the
-  stone's torque only; off by default: at two cells per stone (the channel's small stones) the
-  rotation of a thin shell drives water jets (README, Known limits).
+  stone's torque only; off by default: with the shell return, at two cells per stone (the
+  channel's small stones), the rotation of a thin shell drove water jets; with the window
+  return the cloud reach ran 1 s with it and no error bit (README, The paper's channel).
 
 Torques are the same sums of (x_f - x_G) x (the force on each face). For still water P is
 hydrostatic outside the stone and both give Archimedes' rho_w g V.
@@ -385,9 +386,9 @@ def return_velocity(config, body, windows, faces, residual, rho_fluid_faces, dx,
     Each stone's share goes to the faces of its ``region``: "window" (default), every face of
     the stone's window that holds no solid, by density (w = rho_fl / max rho_fl over the window
     where the face fraction of all stones and the bed is 0, else 0: the water, not the air over
-    it, whose velocity a share by volume would jerk as much); "shell", the faces of its viscous shell outside the stone, with the weight
-    w = max(s - a, 0) (s the grown stone's fraction, a the stone's). The share goes as a rigid
-    motion of the region's water, per face of component c
+    it, whose velocity a share by volume would jerk as much); "shell", the faces of its viscous
+    shell outside the stone, with the weight w = max(s - a, 0) (s the grown stone's fraction, a
+    the stone's). The share goes as a rigid motion of the region's water, per face of component c
 
         du = w (alpha_c + (beta x r')_c),   r' = x_f - x_G - (the region's centroid of c),
 
