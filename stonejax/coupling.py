@@ -406,20 +406,17 @@ def return_velocity(config, body, windows, faces, residual, rho_fluid_faces, dx,
     parts, J, spin = [], 0.0, 0.0 if torque is None else -torque * dt
     for c in range(3):
         blocks, xf, shell = faces[c][2], faces[c][3], faces[c][4]
-        if region == "window":       # the window's clear water: no stone, no bed
-            solid = _gather(faces[c][0], config.boundaries, origin, blocks.shape[1:])
-            w = jnp.where(solid > 0, 0.0, 1.0)
-        else:
-            w = jnp.maximum(shell - blocks, 0.0)
         # no weight outside a bounded domain (the scatter drops those faces) nor on its boundary
-        # faces, whose velocity the boundary condition sets
+        # faces, whose velocity the boundary condition sets: rf = 0 there
         rf = jnp.broadcast_to(rho_fluid_faces[c], config.face_shape(c))
         if config.boundaries[c][0] != PERIODIC:
             rf = rf.at[(slice(None),) * c + (jnp.array([0, -1]),)].set(0.0)
         rf = _gather(rf, config.boundaries, origin, blocks.shape[1:])
-        w = jnp.where(rf > 0, w, 0.0)
-        if region == "window":       # by density: the air over a free surface takes almost none
-            w = w * rf / jnp.maximum(jnp.max(rf, axis=(1, 2, 3), keepdims=True), 1e-30)
+        if region == "window":       # the clear water by density: the air over a surface takes almost none
+            solid = _gather(faces[c][0], config.boundaries, origin, blocks.shape[1:])
+            w = jnp.where(solid > 0, 0.0, rf / jnp.maximum(jnp.max(rf, axis=(1, 2, 3), keepdims=True), 1e-30))
+        else:
+            w = jnp.where(rf > 0, jnp.maximum(shell - blocks, 0.0), 0.0)
         m = w * rf * vol                                                             # (B, w, w, w)
         mass = jnp.sum(m, axis=(1, 2, 3))                                            # (B,)
         safe = jnp.where(mass > 0, mass, 1.0)
