@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from stonejax import stats
-from stonejax.scenes.channel import channel_reach, manning_depth
+from stonejax.scenes.channel import channel_reach, manning_depth, spin_up
 
 
 def test_manning_depth_against_the_wide_channel_closed_form():
@@ -36,6 +36,30 @@ def test_reach_carries_the_discharge_at_the_manning_depth():
         channel_reach(length=0.4, slope=1.5)
     with pytest.raises(ValueError, match="discharge = -0.5"):
         channel_reach(length=0.4, discharge=-0.5)
+
+
+def test_reach_takes_a_given_depth_and_spins_up_its_water_without_the_stones():
+    """``depth`` replaces the Manning depth (the start still carries q); ``spin_up`` runs the
+    water with the stones masked out, so where they stand leaves no trace in it, and puts the
+    stones back where they started."""
+    r = channel_reach(length=0.4, width=0.2, dx=0.04, depth=0.15, release_x=0.1)
+    dx = float(r.params.dx)
+    f = np.asarray(r.state.f)
+    assert r.depth == 0.15 and abs(f.sum(axis=2).mean() * dx - r.bed_top - 0.15) <= 0.5 * dx
+    q = (np.asarray(r.state.u[0]) * f).sum(axis=2).mean() * dx
+    assert abs(q / r.info["q"] - 1) < 1e-9
+    other = channel_reach(length=0.4, width=0.2, dx=0.04, depth=0.15, release_x=0.3)
+    a, b = spin_up(r, 6 * r.dt), spin_up(other, 6 * r.dt)
+    assert float(a.state.t) == float(r.state.t) and int(a.state.step) == int(r.state.step)   # the clock restarts
+    for c in range(3):
+        np.testing.assert_array_equal(np.asarray(a.state.u[c]), np.asarray(b.state.u[c]))
+    assert float(np.max(np.abs(np.asarray(a.state.u[0]) - np.asarray(r.state.u[0])))) > 1e-3
+    np.testing.assert_array_equal(np.asarray(a.state.stones.body.x), np.asarray(r.state.stones.body.x))
+    np.testing.assert_array_equal(np.asarray(a.state.a), np.asarray(r.state.a))
+    with pytest.raises(ValueError, match=r"channel_reach: depth = -0.1: must be None \(the Manning depth\)"):
+        channel_reach(length=0.4, depth=-0.1)
+    with pytest.raises(ValueError, match=r"spin_up: seconds = 0: must be a number > 0"):
+        spin_up(r, 0)
 
 
 def test_saltations_count_flights_that_end_on_the_bed():

@@ -76,6 +76,7 @@ def test_restart_is_bitwise_and_a_cfl_error_cuts_dt_and_reruns_the_chunk(tmp_pat
     (["--set", "channel.dx=fine"], "[channel] dx = 'fine': must be a number"),
     (["--set", "channel.discharge=-0.5"], "[channel] discharge = -0.5: must be > 0"),
     (["--set", "channel.slope=1.5"], "[channel] slope = 1.5: must be in (0, 1]"),
+    (["--set", "channel.depth=-0.2"], "[channel] depth = -0.2: must be >= 0"),
     (["--set", "stones.diameters=[0.06, 0.08]"], "[stones] diameters = [0.06, 0.08]: must have one entry per shape"),
     (["--set", "stones.force=drag"], "[stones] force = 'drag': must be one of ['balanced', 'volume', 'exchange']"),
     (["--set", "nonsense"], "must be table.key=value"),

@@ -24,8 +24,10 @@ library's "compact".
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 
@@ -67,7 +69,8 @@ def channel_reach(*, length: float = 2.0, width: float = 0.3, dx: float = 0.02, 
                   rho_s: float = 2650.0, release_x: float = 0.3, E: float = 5e7, h: float = 0.11,
                   mu: float = 0.5, law: str = "linear", subcells: int = 2, cfl: float = 0.3,
                   velocity: float | None = None, force: str = "balanced", seed: int = 0, stones=None,
-                  capacities=(16, 12, 16), open_ends: bool = False, top: str = "lid", dtype=None) -> Reach:
+                  capacities=(16, 12, 16), open_ends: bool = False, top: str = "lid", depth: float | None = None,
+                  dtype=None) -> Reach:
     """The periodic reach (module docstring): ``length`` x ``width`` [m] of bed, water to the
     Manning depth of ``discharge`` / ``channel_width`` over it, ``air`` x depth of air above.
     One stone per entry of ``shapes`` / ``diameters`` (library names, nominal diameters [m]),
@@ -90,7 +93,10 @@ def channel_reach(*, length: float = 2.0, width: float = 0.3, dx: float = 0.02, 
     at its initial, hydrostatic value: the outflow of ``boundaries``); the stones meet a wall
     at x = 0 and leave downstream (``stone_cloud``, with ``stones.feed``). ``top``: the face
     over the air, ``"lid"`` (a free-slip wall) or ``"open"`` (the atmosphere: the pressure held
-    at its initial value, air free to enter and leave; the outflow of ``boundaries``)."""
+    at its initial value, air free to enter and leave; the outflow of ``boundaries``).
+    ``depth``: the water's depth over the bed's base [m] instead of the Manning depth (the
+    model's own normal depth, where its bed resists the flow otherwise than the Manning
+    estimate: README, the paper's channel)."""
     from .. import coupling
     from ..config import Config
     from ..params import gravity_for_slope, make_params
@@ -105,6 +111,8 @@ def channel_reach(*, length: float = 2.0, width: float = 0.3, dx: float = 0.02, 
             raise ValueError(f"channel_reach: {name} = {v!r}: must be a number > 0")
     if not 0 < slope <= 1:
         raise ValueError(f"channel_reach: slope = {slope!r}: must be in (0, 1] (rise over run)")
+    if depth is not None and not (isinstance(depth, (int, float)) and math.isfinite(depth) and depth > 0):
+        raise ValueError(f"channel_reach: depth = {depth!r}: must be None (the Manning depth) or a number > 0 [m]")
     if top not in ("lid", "open"):
         raise ValueError(f"channel_reach: top = {top!r}: must be 'lid' (a free-slip wall) or 'open' (the atmosphere)")
     if len(shapes) != len(diameters) or not shapes:
@@ -114,7 +122,7 @@ def channel_reach(*, length: float = 2.0, width: float = 0.3, dx: float = 0.02, 
     bed_base = r_hi + top_range                      # bed tops at most here
     k_s = r_lo + r_hi
     q = discharge / channel_width
-    depth = manning_depth(q, slope, k_s, channel_width)
+    depth = manning_depth(q, slope, k_s, channel_width) if depth is None else float(depth)
     u_mean = q / depth
     nx, ny = round(length / dx), round(width / dx)
     nz = math.ceil((bed_base + (1 + air) * depth) / dx)
@@ -196,6 +204,42 @@ def channel_reach(*, length: float = 2.0, width: float = 0.3, dx: float = 0.02, 
 GRAIN_SIZES = ((0.045, 0.25), (0.075, 0.40), (0.105, 0.35))
 CLOUD_SHAPES = ("compact", "disc", "blade", "rod")
 CONCENTRATION = 0.015
+
+
+@functools.partial(jax.jit, static_argnums=(0, 3))
+def _run_steps(config, state, params, n: int):
+    from ..step import make_step
+
+    step = make_step(config)
+    return jax.lax.fori_loop(0, n, lambda i, s: step(s, params), state)
+
+
+def spin_up(reach: Reach, seconds: float) -> Reach:
+    """``reach`` with its water run for ``seconds`` [s] with every stone masked out (no solid
+    fraction, no contacts), then the stones put back at rest at their initial poses: the
+    stones released into a developed flow instead of the start's 1/7-power profile, which at
+    the Manning depth takes several seconds to gather its speed (README, the paper's channel).
+    The clock restarts at the release (the state's t and step are the start's), so that a
+    scene's times count from it. Raises ValueError, naming the error bits, if the water's run
+    sets any."""
+    from .. import errors
+
+    if not (isinstance(seconds, (int, float)) and math.isfinite(seconds) and seconds > 0):
+        raise ValueError(f"spin_up: seconds = {seconds!r}: must be a number > 0 [s]")
+    clumps = reach.params.stones.clumps
+    hidden = dataclasses.replace(reach.params, stones=dataclasses.replace(
+        reach.params.stones, clumps=dataclasses.replace(clumps, mask=jnp.zeros_like(clumps.mask))))
+    n = math.ceil(seconds / reach.dt - 1e-9)
+    start = reach.state
+    bed = reach.params.bed_fraction
+    bare = dataclasses.replace(start, a=jnp.zeros_like(start.a) if bed is None else jnp.minimum(bed, 1.0).astype(start.a.dtype))
+    water = _run_steps(reach.config, bare, hidden, n)
+    bits = int(water.errors)
+    if bits:
+        raise ValueError(f"spin_up: the water's run of {seconds:g} s set the error bits {errors.describe(bits)}")
+    state = dataclasses.replace(water, stones=start.stones, force_return=start.force_return, a=start.a,
+                                t=start.t, step=start.step)
+    return dataclasses.replace(reach, state=state)
 
 
 def feed_mass_per_area(feed_mass: float = 360.0, feed_time: float = 4.0, channel_width: float = 1.0,
@@ -307,7 +351,7 @@ def from_spec(spec: dict, dtype=None):
     if not s["release_x"] < c["length"]:
         raise ValueError(f"[stones] release_x = {s['release_x']}: must be < [channel] length = {c['length']}")
     reach = channel_reach(length=c["length"], width=c["width"], dx=c["dx"], slope=c["slope"],
-                          discharge=c["discharge"], channel_width=c["channel_width"], air=c["air"], top=c["top"],
+                          discharge=c["discharge"], channel_width=c["channel_width"], air=c["air"], top=c["top"], depth=c["depth"] or None,
                           bed_radius=(b["radius_min"], b["radius_max"]), top_range=b["top_range"], seed=b["seed"],
                           shapes=tuple(s["shapes"]), diameters=tuple(s["diameters"]), rho_s=s["density"],
                           release_x=s["release_x"], subcells=s["subcells"], force=s["force"], law=k["law"], E=k["E"], h=k["h"],
@@ -365,7 +409,9 @@ def cloud_from_spec(spec: dict, dtype=None):
     """(config, params, state, run) of a checked cloud scene file (``scenes.files.read``):
     ``run`` holds dt [s], steps (to ``[run] t_end``), no stop_x (the stones circulate), and
     ``stats``: the time from which statistics records count
-    (``[run] stats_start``, after the spin-up) and the bed top [m] that heights start from."""
+    (``[run] stats_start``, after the spin-up) and the bed top [m] that heights start from.
+    ``[run] spin_up`` > 0: the water first runs that long without the stones (``spin_up``),
+    and the run's times count from the stones' release."""
     c, b, s, k, cl, r = (spec[t] for t in ("channel", "bed", "stones", "contact", "cloud", "run"))
     if not b["radius_min"] <= b["radius_max"]:
         raise ValueError(f"[bed] radius_min = {b['radius_min']}: must be <= radius_max = {b['radius_max']}")
@@ -374,9 +420,11 @@ def cloud_from_spec(spec: dict, dtype=None):
     reach = cloud_reach(grain_sizes=[tuple(g) for g in cl["grain_sizes"]], shapes=tuple(s["shapes"]),
                         concentration=cl["concentration"], mass_per_area=cl["mass_per_area"] or None, length=c["length"], width=c["width"],
                         dx=c["dx"], slope=c["slope"], discharge=c["discharge"], channel_width=c["channel_width"],
-                        air=c["air"], top=c["top"], bed_radius=(b["radius_min"], b["radius_max"]), top_range=b["top_range"],
+                        air=c["air"], top=c["top"], depth=c["depth"] or None, bed_radius=(b["radius_min"], b["radius_max"]), top_range=b["top_range"],
                         seed=b["seed"], rho_s=s["density"], subcells=s["subcells"], force=s["force"], law=k["law"], E=k["E"],
                         h=k["h"], mu=k["mu"], cfl=r["cfl"], dtype=dtype)
+    if r["spin_up"] > 0:
+        reach = spin_up(reach, r["spin_up"])
     run = {"dt": reach.dt, "steps": math.ceil(r["t_end"] / reach.dt - 1e-9), "stop_x": None,
            "stats": {"start": r["stats_start"], "bed_top": reach.bed_top}}
     return reach.config, reach.params, reach.state, run
@@ -398,7 +446,7 @@ def fed_from_spec(spec: dict, dtype=None):
                               grain_sizes=[tuple(g) for g in fd["grain_sizes"]], shapes=tuple(s["shapes"]),
                               feed_x=(fd["x_min"], fd["x_max"]), outlet_margin=fd["outlet_margin"],
                               length=c["length"], width=c["width"], dx=c["dx"], slope=c["slope"],
-                              discharge=c["discharge"], channel_width=c["channel_width"], air=c["air"], top=c["top"],
+                              discharge=c["discharge"], channel_width=c["channel_width"], air=c["air"], top=c["top"], depth=c["depth"] or None,
                               bed_radius=(b["radius_min"], b["radius_max"]), top_range=b["top_range"],
                               seed=b["seed"], rho_s=s["density"], subcells=s["subcells"], force=s["force"], law=k["law"], E=k["E"],
                               h=k["h"], mu=k["mu"], cfl=r["cfl"], dtype=dtype)

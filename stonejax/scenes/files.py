@@ -42,7 +42,7 @@ _CHANNEL_SCHEMA = {
     "channel": {"length": (float, "> 0", 2.0), "width": (float, "> 0", 0.3), "dx": (float, "> 0", 0.02),
                 "slope": (float, "(0, 1]", 0.05), "discharge": (float, "> 0", 0.5),
                 "channel_width": (float, "> 0", 1.0), "air": (float, "> 0", 0.5),
-                "top": (str, ("lid", "open"), "lid")},
+                "top": (str, ("lid", "open"), "lid"), "depth": (float, ">= 0", 0.0)},
     "bed": {"radius_min": (float, "> 0", 0.015), "radius_max": (float, "> 0", 0.025),
             "top_range": (float, ">= 0", 0.02), "seed": (int, ">= 0", 0)},
     "stones": {"shapes": ("shapes", None, ["compact"]), "diameters": ("positives", None, [0.06]),
@@ -61,7 +61,7 @@ _CLOUD_SCHEMA = {
     "cloud": {"grain_sizes": ("grain_sizes", None, [[0.045, 0.25], [0.075, 0.40], [0.105, 0.35]]),
               "concentration": (float, "(0, 1)", 0.015), "mass_per_area": (float, ">= 0", 0.0)},
     "run": {"t_end": (float, "> 0", 2.0), "cfl": (float, "> 0", 0.3), "seed": (int, ">= 0", 0),
-            "stats_start": (float, ">= 0", 1.0)},
+            "stats_start": (float, ">= 0", 1.0), "spin_up": (float, ">= 0", 0.0)},
 }
 
 # the whole channel fed with stones (``channel.fed_channel``): a file with a [feed] table
