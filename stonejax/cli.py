@@ -282,6 +282,9 @@ def run_scene(scene, out, *, overrides=(), steps=None, t_end=None, every=None, r
         raise ValueError(f"--out {out}: exists and is not a folder")
     spec = files.read(scene, overrides)                         # every check before any compute
     dtype = jnp.float32 if float32 else jnp.float64
+    if spec.get("run", {}).get("spin_up", 0) > 0:
+        print(f"stonejax: the water runs {spec['run']['spin_up']:g} s alone (run.spin_up) before the stones "
+              f"are released", file=sys.stderr)
     cfg, params, state, run = files.load(scene, dtype=dtype, overrides=overrides)
     dt = float(params.dt)
     if steps is not None and t_end is not None:
