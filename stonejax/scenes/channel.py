@@ -17,7 +17,9 @@ Depth. A periodic reach cannot be fed a discharge, so the scene takes the depth 
 flow for its discharge per unit width q = Q / W from the Manning-Strickler law,
 U = k_St R^(2/3) S^(1/2) with k_St = 21.1 / k_s^(1/6) (k_s the bed spheres' mean diameter;
 hydraulic radius R = h W / (W + 2 h)); the flow then develops under gravity from a velocity
-profile of that mean. Assumptions (the paper gives neither number; they are scene inputs):
+profile of that mean. The model's bed resists less than that law assumes, and its friction
+falls with the cell (README, Known limits): ``depth`` takes the grid's own normal depth
+instead, and ``spin_up`` develops the water before the stones are released. Assumptions (the paper gives neither number; they are scene inputs):
 the channel width W = 1.0 m, hence q = 0.5 m^2/s, and the stone shape "No. 1" taken as the
 library's "compact".
 """
