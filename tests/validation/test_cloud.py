@@ -13,8 +13,9 @@ import numpy as np
 import jax.numpy as jnp
 import pytest
 
-from stonejax import stats
-from stonejax.scenes.channel import cloud_reach
+from stonejax import errors, stats
+from stonejax.scenes import channel_discharge
+from stonejax.scenes.channel import cloud_reach, spin_up
 from stonejax.step import make_step
 
 pytestmark = pytest.mark.slow
@@ -52,3 +53,22 @@ def test_cloud_profiles_are_finite_and_forces_balance_the_weight():
           f"(fluid {bal['fluid'].round(2)}, contact {bal['contact'].round(2)}, weight {bal['weight'].round(2)} N); "
           f"fluid + contact along x per height [N/m3] {np.round(fx[seen], 1)}")
     assert bal["residual"] < 0.10
+
+
+def test_stones_released_into_the_developed_flow_of_the_normal_depth_move_faster():
+    """The same reach at this grid's normal depth for the paper's q (0.15 m at 0.02 m cells,
+    README: the water's spin-up): the water spun up 8 s without the stones carries 0.5 m2/s
+    within 5 % (measured 0.496), and the stones released into it move at more than 1.4 m/s
+    over their first second, twice the 0.7 m/s of the first second from the start's profile
+    (measured 1.8). The air over the supercritical surface may set the CFL bit (traced: 0.501
+    at 0.29 s, in air); no other bit."""
+    r = spin_up(cloud_reach(length=2.0, width=0.3, dx=0.02, cfl=0.25, depth=0.15, dtype=jnp.float32), 8.0)
+    q = float(channel_discharge(r.config, r.params, r.state))
+    step = make_step(r.config)
+    state, rec = stats.sample(step, r.config, r.params, r.state, n_records=round(1.0 / r.dt / 10), every=10)
+    u_s = float(np.mean(rec["v"][:, rec["active"], 0]))
+    print(f"\nnormal depth 0.15 m, 8 s of spin-up: water {q:.3f} m2/s; stones over their first second "
+          f"{u_s:.2f} m/s; error bits {errors.describe(int(state.errors))}")
+    assert q == pytest.approx(0.5, rel=0.05)
+    assert int(state.errors) & ~errors.CFL == 0
+    assert u_s > 1.4
