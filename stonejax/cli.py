@@ -282,10 +282,14 @@ def run_scene(scene, out, *, overrides=(), steps=None, t_end=None, every=None, r
         raise ValueError(f"--out {out}: exists and is not a folder")
     spec = files.read(scene, overrides)                         # every check before any compute
     dtype = jnp.float32 if float32 else jnp.float64
+    load = tuple(overrides)
     if spec.get("run", {}).get("spin_up", 0) > 0:
-        print(f"stonejax: the water runs {spec['run']['spin_up']:g} s alone (run.spin_up) before the stones "
-              f"are released", file=sys.stderr)
-    cfg, params, state, run = files.load(scene, dtype=dtype, overrides=overrides)
+        if restart is None:
+            print(f"stonejax: the water runs {spec['run']['spin_up']:g} s alone (run.spin_up) before the stones "
+                  f"are released", file=sys.stderr)
+        else:                                    # the snapshot holds the state: no spin-up to redo
+            load += ("run.spin_up=0",)
+    cfg, params, state, run = files.load(scene, dtype=dtype, overrides=load)
     dt = float(params.dt)
     if steps is not None and t_end is not None:
         raise ValueError("give --steps or --t-end, not both")

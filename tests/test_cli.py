@@ -114,20 +114,23 @@ CLOUD = ["channel.dx=0.03", "channel.width=0.3", "channel.length=0.6", "run.t_en
 
 
 @pytest.mark.slow              # about a minute: a channel program of its own to compile
-def test_cloud_run_records_statistics_and_restarts_them_bitwise(tmp_path):
+def test_cloud_run_records_statistics_and_restarts_them_bitwise(tmp_path, capsys):
     """The cloud reach writes one statistics record per 10 steps, each snapshot interval's
     records to a part file of its own (the output grows by the new records only); a run taken
     to step 30, then restarted from its snapshot at step 10 and run to step 20, ends with the
     same records as the uninterrupted 20 steps (the abandoned records dropped); a restart from
     the abandoned snapshot at step 30, past the records' end, is refused; and ``plot`` draws
-    the profiles."""
+    the profiles. The water is spun up first (``run.spin_up``): a restart
+    loads the snapshot without spinning it up again, and still ends bitwise the same."""
     whole, part = tmp_path / "whole", tmp_path / "part"
-    kw = dict(overrides=CLOUD, every=10, float32=True, progress=False)
+    kw = dict(overrides=CLOUD + ["run.spin_up=0.02"], every=10, float32=True, progress=False)
     assert cli.run_scene("stone_cloud_reach", whole, steps=20, **kw)["errors"] == 0
     cli.run_scene("stone_cloud_reach", part, steps=30, **kw)
     assert [p.name for p in sorted((part / "stats").iterdir())] == [f"part_000000{k}0.h5" for k in (1, 2, 3)]
     assert cli.read_stats(part / "stats")["t"].shape == (3,)                # one record in each part
+    assert "runs 0.02 s alone" in capsys.readouterr().err
     cli.run_scene("stone_cloud_reach", part, steps=20, restart=part / "snap_00000010.h5", **kw)
+    assert "alone" not in capsys.readouterr().err                  # the restart does not spin up again
     a, b = cli.read_stats(whole), cli.read_stats(part)
     assert a["t"].shape == (2,) and a["x"].shape[1] > 5          # two records of the cloud's stones
     for k in stats.SERIES:
@@ -144,6 +147,7 @@ def test_cloud_run_records_statistics_and_restarts_them_bitwise(tmp_path):
     (["--set", "cloud.grain_sizes=[[0.05, 0.5], [0.1, 0.4]]"], "the mass fractions sum to 0.9; they must sum to 1"),
     (["--set", "cloud.concentration=1.5"], "[cloud] concentration = 1.5: must be in (0, 1)"),
     (["--set", "run.stats_start=9"], "[run] stats_start = 9.0: must be < t_end"),
+    (["--set", "run.spin_up=-1"], "[run] spin_up = -1"),
     (["--set", "stones.diameters=[0.06]"], "[stones] diameters: unknown key"),
 ])
 def test_bad_cloud_input_is_one_line_and_writes_nothing(tmp_path, capsys, args, needle):
