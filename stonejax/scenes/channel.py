@@ -26,10 +26,8 @@ library's "compact".
 from __future__ import annotations
 
 import dataclasses
-import functools
 import math
 
-import jax
 import jax.numpy as jnp
 import numpy as np
 
@@ -208,14 +206,6 @@ CLOUD_SHAPES = ("compact", "disc", "blade", "rod")
 CONCENTRATION = 0.015
 
 
-@functools.partial(jax.jit, static_argnums=(0, 3))
-def _run_steps(config, state, params, n: int):
-    from ..step import make_step
-
-    step = make_step(config)
-    return jax.lax.fori_loop(0, n, lambda i, s: step(s, params), state)
-
-
 def spin_up(reach: Reach, seconds: float) -> Reach:
     """``reach`` with its water run for ``seconds`` [s] with every stone masked out (no solid
     fraction, no contacts), then the stones put back at rest at their initial poses: the
@@ -224,7 +214,9 @@ def spin_up(reach: Reach, seconds: float) -> Reach:
     The clock restarts at the release (the state's t and step are the start's), so that a
     scene's times count from it. Raises ValueError, naming the error bits, if the water's run
     sets any."""
-    from .. import errors
+    from ..errors import SimulationError
+    from ..rollout import rollout
+    from ..step import make_step
 
     if not (isinstance(seconds, (int, float)) and math.isfinite(seconds) and seconds > 0):
         raise ValueError(f"spin_up: seconds = {seconds!r}: must be a number > 0 [s]")
@@ -235,10 +227,10 @@ def spin_up(reach: Reach, seconds: float) -> Reach:
     start = reach.state
     bed = reach.params.bed_fraction
     bare = dataclasses.replace(start, a=jnp.zeros_like(start.a) if bed is None else jnp.minimum(bed, 1.0).astype(start.a.dtype))
-    water = _run_steps(reach.config, bare, hidden, n)
-    bits = int(water.errors)
-    if bits:
-        raise ValueError(f"spin_up: the water's run of {seconds:g} s set the error bits {errors.describe(bits)}")
+    try:                                         # one chunk: one program for the whole spin-up
+        water = rollout(make_step(reach.config), bare, hidden, n, chunk=n)
+    except SimulationError as e:
+        raise ValueError(f"spin_up: the water's run of {seconds:g} s stopped: {e}") from None
     state = dataclasses.replace(water, stones=start.stones, force_return=start.force_return, a=start.a,
                                 t=start.t, step=start.step)
     return dataclasses.replace(reach, state=state)
