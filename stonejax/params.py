@@ -47,6 +47,11 @@ class Params(eqx.Module):
         shapes and masses, the bed), or None.
       bed_fraction: the cell solid fraction of the bed's fixed spheres [-] (computed by
         ``make_params`` from ``stones.bed``; ``coupling.bed_fraction``), or None.
+      bed_roughness: the bed's equivalent sand roughness k_s [m] of the rough-bed log law
+        (``fluid.les``: it carries the stress on the bed's top edges), or None for none.
+      bed_wall: for the x and y faces, the height z1 [m] of the first face above the bed
+        over its column's mean solid level, 0 elsewhere (``les.bed_wall_heights``; built
+        with ``bed_roughness`` by ``make_params``).
     """
 
     dx: jax.Array
@@ -66,6 +71,8 @@ class Params(eqx.Module):
     inflow_fraction: dict
     stones: object = None
     bed_fraction: jax.Array | None = None
+    bed_roughness: jax.Array | None = None
+    bed_wall: tuple | None = None
 
     def __check_init__(self):
         for name in _POSITIVE:
@@ -74,6 +81,12 @@ class Params(eqx.Module):
                 raise ValueError(f"Params.{name} = {np.asarray(v).tolist()}: must be > 0")
         if _concrete(self.cs) and not np.all(np.asarray(self.cs) >= 0):
             raise ValueError(f"Params.cs = {np.asarray(self.cs).tolist()}: must be >= 0")
+        if self.bed_roughness is not None:
+            if self.bed_wall is None:
+                raise ValueError("Params.bed_roughness: needs Params.bed_wall, the bed's wall faces "
+                                 "(make_params builds both from stones.bed)")
+            if _concrete(self.bed_roughness) and not np.all(np.asarray(self.bed_roughness) > 0):
+                raise ValueError(f"Params.bed_roughness = {np.asarray(self.bed_roughness).tolist()}: must be > 0 [m]")
         for name in ("gravity", "pressure_gradient", "wall_velocity"):
             v = getattr(self, name)
             if _concrete(v) and not np.all(np.isfinite(np.asarray(v))):
@@ -83,13 +96,15 @@ class Params(eqx.Module):
 def make_params(config, *, dx, dt, rho=1000.0, mu=8.9e-4, rho_g=1.2, mu_g=1.8e-5, rho_s=2650.0,
                 mu_s=None, cs=0.173, a_plus=26.0, gravity=(0.0, 0.0, -9.81), pressure_gradient=(0.0, 0.0, 0.0),
                 wall_velocity=None,
-                inflow=None, inflow_fraction=None, stones=None, dtype=None) -> Params:
+                inflow=None, inflow_fraction=None, stones=None, bed_roughness=None, dtype=None) -> Params:
     """Build and check Params for ``config``.
 
     ``wall_velocity`` maps a face name (``'y+'``) to its velocity vector; ``inflow`` maps an
     inflow face name to a scalar or a per-cell array of the normal velocity into the domain
     (see ``inflow_from_discharge``), ``inflow_fraction`` the liquid fraction entering
-    there (default 1, all water; see ``inflow_fraction_for_depth``). Values are in SI units.
+    there (default 1, all water; see ``inflow_fraction_for_depth``). ``bed_roughness``: k_s
+    [m] of the rough-bed log law over ``stones.bed`` (``fluid.les``), or None for the bed's
+    resolved stress alone. Values are in SI units.
     """
     dtype = dtype or jnp.result_type(float)
     f = lambda v: jnp.asarray(v, dtype)
@@ -128,11 +143,13 @@ def make_params(config, *, dx, dt, rho=1000.0, mu=8.9e-4, rho_g=1.2, mu_g=1.8e-5
     gp = np.asarray(pressure_gradient, float)
     if gp.shape != (3,):
         raise ValueError(f"pressure_gradient = {pressure_gradient!r}: must be a 3-vector [Pa/m]")
+    bed = _bed_fraction(config, stones, dx, dtype)
+    wall = None if bed_roughness is None else bed_wall_faces(config, bed, bed_roughness, dx, dtype)
     return Params(dx=f(dx), dt=f(dt), rho_l=f(rho), rho_g=f(rho_g), rho_s=f(rho_s), mu_l=f(mu),
                   mu_g=f(mu_g), mu_s=f(mu if mu_s is None else mu_s), cs=f(cs), a_plus=f(a_plus),
                   gravity=f(g), pressure_gradient=f(gp), wall_velocity=f(wv), inflow=flows,
                   inflow_fraction=fractions, stones=_check_stones(config, stones, g),
-                  bed_fraction=_bed_fraction(config, stones, dx, dtype))
+                  bed_fraction=bed, bed_roughness=None if wall is None else f(bed_roughness), bed_wall=wall)
 
 
 def _bed_fraction(config, stones, dx, dtype):
@@ -140,6 +157,26 @@ def _bed_fraction(config, stones, dx, dtype):
         return None
     from .coupling import bed_fraction
     return jnp.asarray(bed_fraction(config, config.coupling, stones.bed.centres, stones.bed.radii, dx), dtype)
+
+
+def bed_wall_faces(config, bed, roughness, dx, dtype=None):
+    """``Params.bed_wall`` of the bed's cell fraction ``bed`` for the rough-bed log law of
+    roughness k_s = ``roughness`` [m], checked: the law needs its first face in the log layer,
+    z1 > e z0 (ln(z1 / z0) > 1), z0 = k_s / 30."""
+    dtype = dtype or jnp.result_type(float)
+    from .fluid.les import bed_wall_heights
+    from .ops import cell_to_faces
+    if bed is None:
+        raise ValueError(f"bed_roughness = {roughness!r}: needs a bed (stones.bed); this scene has none")
+    if not (isinstance(roughness, (int, float)) and math.isfinite(roughness) and roughness > 0):
+        raise ValueError(f"bed_roughness = {roughness!r}: must be a number > 0 [m] (k_s)")
+    heights = bed_wall_heights(cell_to_faces(jnp.asarray(bed), config.boundaries), float(dx))
+    z1 = min(float(np.min(h[h > 0])) for h in heights if np.any(h > 0))
+    limit = 30.0 * z1 / math.e
+    if not roughness < limit:
+        raise ValueError(f"bed_roughness = {roughness!r}: must be < {limit:.4g} m at dx = {float(dx):g} m: the "
+                         f"log law needs its first face, {z1:.4g} m over the bed, above e k_s / 30")
+    return tuple(jnp.asarray(h, dtype) for h in heights)
 
 
 def _check_stones(config, stones, gravity):

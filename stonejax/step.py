@@ -77,8 +77,11 @@ def make_step(config):
             rho_p, mu_p = mixture.properties(config, params, state, with_solid=not stones)
             rho_pf = mixture.face_density(config, rho_p) if stones else rho_f
         with jax.named_scope("predict"):
+            share = None
+            if stones and params.bed_roughness is not None:   # the bed's log law acts on the water's share
+                share = tuple(1.0 - jnp.minimum(f[0] - b, 1.0) for f, b in zip(faces[:2], bed[:2]))
             h, nu_max, visc = momentum.explicit_acceleration(config, params, state.u, rho_p, mu_p, rho_pf,
-                                                             viscous=True)
+                                                             viscous=True, fluid_share=share)
             u_star = momentum.predict(config, params, state, h, rho_pf)
         u_pred = u_star
         if stones:

@@ -7,7 +7,8 @@ import numpy as np
 import pytest
 
 from stonejax import stats
-from stonejax.scenes.channel import channel_reach, manning_depth, spin_up
+from stonejax.fluid.les import KARMAN
+from stonejax.scenes.channel import channel_reach, log_law_depth, manning_depth, spin_up
 
 
 def test_manning_depth_against_the_wide_channel_closed_form():
@@ -36,6 +37,47 @@ def test_reach_carries_the_discharge_at_the_manning_depth():
         channel_reach(length=0.4, slope=1.5)
     with pytest.raises(ValueError, match="discharge = -0.5"):
         channel_reach(length=0.4, discharge=-0.5)
+
+
+def test_log_law_depth_carries_its_discharge():
+    q, slope, ks = 0.5, 0.05, 0.04
+    h = log_law_depth(q, slope, ks)
+    u_star = math.sqrt(9.81 * h * math.sin(math.atan(slope)))
+    assert math.isclose(u_star / KARMAN * h * (math.log(30 * h / ks) - 1), q, rel_tol=1e-9)
+    # Keulegan's mean velocity 5.75 log10(11 h / k_s) u* (kappa 0.40) within 3 %
+    assert math.isclose(q / h, 5.75 * math.log10(11.0 * h / ks) * u_star, rel_tol=0.03)
+    assert log_law_depth(q, slope, 2 * ks) > h
+    with pytest.raises(ValueError, match="k_s = 0"):
+        log_law_depth(q, slope, 0.0)
+
+
+def test_the_log_bed_law_lays_a_flat_bed_at_the_spheres_level_under_the_law():
+    """``bed_law="log"``: the water's bed is flat at the mean solid level of the spheres (the
+    stones still meet the spheres), its first free faces carry the law at their height over
+    that level, the depth is the log law's for q over it, and the eddy viscosity takes the
+    mixing length."""
+    dx = 0.02
+    r = channel_reach(length=0.4, width=0.2, dx=dx, bed_law="log")
+    res = channel_reach(length=0.4, width=0.2, dx=dx)
+    level = r.info["bed_level"]
+    spheres = np.minimum(np.asarray(res.params.bed_fraction), 1.0).sum(axis=2).mean() * dx
+    assert abs(level - spheres) < 1e-9 and 0.0 < level < r.bed_top
+    bed = np.asarray(r.params.bed_fraction)
+    np.testing.assert_allclose(bed.sum(axis=2) * dx, level, rtol=1e-6)
+    assert np.all(bed == bed[:1, :1])                       # every column the same
+    k1 = int(np.ceil(level / dx))                           # the first cell (and x face) clear of it
+    for c in range(2):
+        z1 = np.asarray(r.params.bed_wall[c])
+        np.testing.assert_allclose(z1[..., k1], (k1 + 0.5) * dx - level, rtol=1e-5)
+        assert np.all(np.delete(z1, k1, axis=-1) == 0)
+    assert float(r.params.bed_roughness) == pytest.approx(r.info["k_s"])
+    assert r.depth == pytest.approx(log_law_depth(0.5, 0.05, r.info["k_s"]) - (r.bed_top - level))
+    assert r.config.mixing_length and not res.config.mixing_length
+    np.testing.assert_array_equal(np.asarray(r.params.stones.bed.centres), np.asarray(res.params.stones.bed.centres))
+    with pytest.raises(ValueError, match=r"bed_law = 'wall': must be one of \['resolved', 'log'\]"):
+        channel_reach(length=0.4, bed_law="wall")
+    with pytest.raises(ValueError, match=r"bed_roughness = 0.05: only with bed_law = 'log'"):
+        channel_reach(length=0.4, bed_roughness=0.05)
 
 
 def test_reach_takes_a_given_depth_and_spins_up_its_water_without_the_stones():

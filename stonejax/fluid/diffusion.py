@@ -35,7 +35,7 @@ def viscous_uniform(padded, width, shapes, dx, nu):
     return tuple(nu * laplacian_padded(padded[c], width, shapes[c], dx) for c in range(3))
 
 
-def viscous_stress_divergence(padded, width, shapes, dx, mu_padded, rho_faces):
+def viscous_stress_divergence(padded, width, shapes, dx, mu_padded, rho_faces, cut=None):
     """(1/rho) div(mu_eff (grad u + grad u^T)) for each component [m/s^2], and the largest
     nu_face = D dx^2 / 8 over the faces [m^2/s] (module docstring).
 
@@ -43,6 +43,9 @@ def viscous_stress_divergence(padded, width, shapes, dx, mu_padded, rho_faces):
       padded: velocity components padded by ``width`` (>= 1) ghost layers.
       mu_padded: dynamic viscosity mu_eff (> 0) at cell centres padded by one layer [Pa s].
       rho_faces: density on the faces of each component [kg/m^3].
+      cut: None, or for the x and y components, along each axis, a mask of their edges (1
+        where a wall law carries the stress instead, ``les.rough_bed_acceleration``): the
+        stress there is dropped.
     """
     zero = (0, 0, 0)
     out, nu_face = [], 0.0
@@ -54,12 +57,16 @@ def viscous_stress_divergence(padded, width, shapes, dx, mu_padded, rho_faces):
             length[d] += 1
             if d == c:
                 mu = 2.0 * window(mu_padded, 1, offset(d, -1), length)
+                if cut is not None and c < 2:
+                    mu = mu * (1.0 - cut[c][d])
                 tau = mu * (window(U, width, zero, length) - window(U, width, offset(d, -1), length))
             else:
                 A = padded[d]
                 cd = offset(c, -1, offset(d, -1))
                 mu = 4.0 / (1.0 / window(mu_padded, 1, cd, length) + 1.0 / window(mu_padded, 1, offset(c, -1), length)
                             + 1.0 / window(mu_padded, 1, offset(d, -1), length) + 1.0 / window(mu_padded, 1, zero, length))
+                if cut is not None and c < 2:
+                    mu = mu * (1.0 - cut[c][d])
                 tau = mu * (window(U, width, zero, length) - window(U, width, offset(d, -1), length)
                             + window(A, width, zero, length) - window(A, width, offset(c, -1), length))
             acc = acc + diff(tau, d)

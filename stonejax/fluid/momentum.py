@@ -19,36 +19,59 @@ from __future__ import annotations
 import jax.numpy as jnp
 
 from ..boundaries import apply_velocity_bc, pad_cells, pad_velocity_component
-from ..ops import faces_to_cells, gradient
+from ..ops import cell_to_faces, faces_to_cells, gradient
 from .advection import advection
 from .diffusion import viscous_stress_divergence, viscous_uniform
-from .les import smagorinsky, van_driest_damping
+from .les import mixing_length_floor, rough_bed_acceleration, smagorinsky, van_driest_damping
 
 
-def explicit_acceleration(config, params, u, rho, mu, rho_f, viscous: bool = False):
+def explicit_acceleration(config, params, u, rho, mu, rho_f, viscous: bool = False, fluid_share=None):
     """H of the predictor for each component [m/s^2], and the largest kinematic viscosity
-    nu + nu_t in the domain [m^2/s]; with ``viscous``, also the viscous part of H alone."""
+    nu + nu_t in the domain [m^2/s]; with ``viscous``, also the viscous part of H alone.
+    With ``Params.bed_roughness`` the rough bed's log law (``les``) replaces the stress on the
+    bed's top edges, weighted on each face by ``fluid_share`` (1 - the stones' face fraction,
+    or None for 1); it is part of the viscous term."""
     kinds, w, dx = config.boundaries, config.width, params.dx
     shapes = config.face_shapes
     padded = tuple(pad_velocity_component(u[c], c, kinds, params.wall_velocity, w) for c in range(3))
     adv = advection(config.advection, padded, w, shapes, dx)
-    if config.uniform_viscosity:
+    if config.uniform_viscosity and params.bed_roughness is None:
         nu = mu / rho
         visc = viscous_uniform(padded, w, shapes, dx, nu)
         nu_max = nu
     else:
         mu_eff = jnp.broadcast_to(mu, config.shape)
+        wall, cut = None, None
+        if params.bed_roughness is not None:
+            wall, cut = rough_bed_acceleration(u, kinds, params.bed_wall, params.bed_roughness,
+                                               _bed_faces(params, kinds), dx, fluid_share)
         if config.les:
             damping = None
             if config.van_driest:
                 damping = van_driest_damping(faces_to_cells(u, kinds), kinds, params.wall_velocity,
                                              params.mu_l / params.rho_l, dx, params.a_plus)
-            nu_t = smagorinsky(padded, w, config.shape, dx, params.cs, damping)
+            floor = None
+            if config.mixing_length:
+                if params.bed_fraction is None:
+                    raise ValueError("Config.mixing_length: needs a bed (Params.bed_fraction); this scene has none")
+                water = (rho - params.rho_g) / (params.rho_l - params.rho_g)
+                floor = mixing_length_floor(params.bed_fraction, water, dx)
+            nu_t = smagorinsky(padded, w, config.shape, dx, params.cs, damping, floor, cut, kinds)
             mu_eff = mu_eff + rho * nu_t
-        visc, nu_max = viscous_stress_divergence(padded, w, shapes, dx, pad_cells(mu_eff, kinds, 1), rho_f)
+        visc, nu_max = viscous_stress_divergence(padded, w, shapes, dx, pad_cells(mu_eff, kinds, 1), rho_f, cut)
+        if wall is not None:
+            visc = (visc[0] + wall[0], visc[1] + wall[1], visc[2])
     h = tuple(a + v + params.gravity[c] - params.pressure_gradient[c] / rho_f[c]
               for c, (a, v) in enumerate(zip(adv, visc)))
     return (h, nu_max, visc) if viscous else (h, nu_max)
+
+
+def _bed_faces(params, kinds):
+    """The bed's solid fraction on the faces; none where the law's wall is the domain's floor
+    (``bed_wall`` alone marks its first faces)."""
+    if params.bed_fraction is not None:
+        return cell_to_faces(params.bed_fraction, kinds)
+    return tuple(jnp.zeros_like(h) for h in params.bed_wall)
 
 
 def predict(config, params, state, h, rho_f):

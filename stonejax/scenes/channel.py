@@ -50,6 +50,42 @@ def manning_depth(q: float, slope: float, k_s: float, width: float = math.inf, g
     return 0.5 * (lo + hi)
 
 
+BED_LAWS = ("resolved", "log")
+
+
+def log_law_depth(q: float, slope: float, k_s: float, g: float = 9.81) -> float:
+    """Depth h [m] over the log law's origin of uniform flow carrying ``q`` [m^2/s] down
+    ``slope`` over a fully rough bed of roughness ``k_s`` [m]: q = (u* / kappa) h (ln(h /
+    z0) - 1), u* = sqrt(g h sin t), z0 = k_s / 30 (the log law over the whole depth, Keulegan's
+    ln(11 h / k_s)), solved by bisection."""
+    from ..fluid.les import KARMAN
+    for name, v in (("q", q), ("slope", slope), ("k_s", k_s)):
+        if not (v > 0):
+            raise ValueError(f"log_law_depth: {name} = {v!r}: must be > 0")
+    s = math.sin(math.atan(slope))
+    z0 = k_s / 30
+    lo, hi = math.e * z0, 100.0
+    for _ in range(200):
+        h = 0.5 * (lo + hi)
+        if math.sqrt(g * h * s) / KARMAN * h * (math.log(h / z0) - 1) < q:
+            lo = h
+        else:
+            hi = h
+    return 0.5 * (lo + hi)
+
+
+def bed_level(bed, cells, dx: float, subcells: int = 2) -> float:
+    """The bed's mean solid level [m]: the solid volume of its spheres (their union, by the
+    solid fraction's sub-cells) per unit area of the floor, on a grid of ``cells`` (nx, ny)."""
+    from .. import coupling
+    from ..config import Config
+    nz = math.ceil(float(np.max(np.asarray(bed.centres)[:, 2] + np.asarray(bed.radii))) / dx) + 1
+    cfg = Config(shape=(cells[0], cells[1], nz), boundaries=(("periodic", "periodic"), ("free_slip", "free_slip"),
+                                                              ("no_slip", "free_slip")))
+    a = coupling.bed_fraction(cfg, coupling.Coupling(subcells=subcells), bed.centres, bed.radii, dx)
+    return float(np.sum(np.minimum(np.asarray(a, float), 1.0), axis=2).mean() * dx)
+
+
 @dataclasses.dataclass(frozen=True)
 class Reach:
     """The scene: config, params, state, the fluid step dt [s], and what it was built from."""
@@ -70,7 +106,7 @@ def channel_reach(*, length: float = 2.0, width: float = 0.3, dx: float = 0.02, 
                   mu: float = 0.5, law: str = "linear", subcells: int = 2, cfl: float = 0.3,
                   velocity: float | None = None, force: str = "balanced", seed: int = 0, stones=None,
                   capacities=(16, 12, 16), open_ends: bool = False, top: str = "lid", depth: float | None = None,
-                  dtype=None) -> Reach:
+                  bed_law: str = "resolved", bed_roughness: float | None = None, dtype=None) -> Reach:
     """The periodic reach (module docstring): ``length`` x ``width`` [m] of bed, water to the
     Manning depth of ``discharge`` / ``channel_width`` over it, ``air`` x depth of air above.
     One stone per entry of ``shapes`` / ``diameters`` (library names, nominal diameters [m]),
@@ -96,10 +132,15 @@ def channel_reach(*, length: float = 2.0, width: float = 0.3, dx: float = 0.02, 
     at its initial value, air free to enter and leave; the outflow of ``boundaries``).
     ``depth``: the water's depth over the bed's base [m] instead of the Manning depth (the
     model's own normal depth, where its bed resists the flow otherwise than the Manning
-    estimate: README, the paper's channel)."""
+    estimate: README, the paper's channel). ``bed_law``: how the water meets the bed (module
+    docstring, Bed law): ``"resolved"``, the bed's spheres as solid fraction (5), the paper's;
+    or ``"log"``, the water over a flat bed at the spheres' mean solid level under the rough
+    log law of roughness ``bed_roughness`` [m] (default k_s, the spheres' mean diameter) with
+    the mixing-length eddy viscosity, and ``depth`` by default the log law's normal depth
+    (``log_law_depth``); the stones meet the spheres either way."""
     from .. import coupling
     from ..config import Config
-    from ..params import gravity_for_slope, make_params
+    from ..params import bed_wall_faces, gravity_for_slope, make_params
     from ..state import init_state
     from ..stones import bed as bedmod
     from ..stones import contact as ct
@@ -115,6 +156,13 @@ def channel_reach(*, length: float = 2.0, width: float = 0.3, dx: float = 0.02, 
         raise ValueError(f"channel_reach: depth = {depth!r}: must be None (the Manning depth) or a number > 0 [m]")
     if top not in ("lid", "open"):
         raise ValueError(f"channel_reach: top = {top!r}: must be 'lid' (a free-slip wall) or 'open' (the atmosphere)")
+    if bed_law not in BED_LAWS:
+        raise ValueError(f"channel_reach: bed_law = {bed_law!r}: must be one of {list(BED_LAWS)}")
+    if bed_roughness is not None and bed_law != "log":
+        raise ValueError(f"channel_reach: bed_roughness = {bed_roughness!r}: only with bed_law = 'log'")
+    if bed_roughness is not None and not (isinstance(bed_roughness, (int, float)) and math.isfinite(bed_roughness)
+                                          and bed_roughness > 0):
+        raise ValueError(f"channel_reach: bed_roughness = {bed_roughness!r}: must be a number > 0 [m] (k_s)")
     if len(shapes) != len(diameters) or not shapes:
         raise ValueError(f"channel_reach: shapes {list(shapes)} and diameters {list(diameters)} must pair up")
     dtype = dtype or jnp.result_type(float)
@@ -122,12 +170,19 @@ def channel_reach(*, length: float = 2.0, width: float = 0.3, dx: float = 0.02, 
     bed_base = r_hi + top_range                      # bed tops at most here
     k_s = r_lo + r_hi
     q = discharge / channel_width
+    nx, ny = round(length / dx), round(width / dx)
+    L, W = nx * dx, ny * dx
+    bed = bedmod.rough_bed(L, W, radius=(r_lo, r_hi), top_range=top_range, z_top=bed_base, seed=seed)
+    level = None
+    if bed_law == "log":
+        roughness = k_s if bed_roughness is None else float(bed_roughness)
+        level = bed_level(bed, (nx, ny), dx, subcells)
+        if depth is None:
+            depth = log_law_depth(q, slope, roughness) - (bed_base - level)
     depth = manning_depth(q, slope, k_s, channel_width) if depth is None else float(depth)
     u_mean = q / depth
-    nx, ny = round(length / dx), round(width / dx)
     nz = math.ceil((bed_base + (1 + air) * depth) / dx)
-    L, W, H = nx * dx, ny * dx, nz * dx
-    bed = bedmod.rough_bed(L, W, radius=(r_lo, r_hi), top_range=top_range, z_top=bed_base, seed=seed)
+    H = nz * dx
     if stones is None:
         lib = library(1.0)
         for s in shapes:
@@ -160,7 +215,7 @@ def channel_reach(*, length: float = 2.0, width: float = 0.3, dx: float = 0.02, 
     along = ("inflow", "outflow") if open_ends else ("periodic", "periodic")
     up = "free_slip" if top == "lid" else "outflow"
     cfg = Config(shape=(nx, ny, nz), boundaries=(along, side, ("no_slip", up)),
-                 free_surface=True, les=True, van_driest=True, stones=dcfg,
+                 free_surface=True, les=True, mixing_length=bed_law == "log", stones=dcfg,
                  coupling=coupling.Coupling(subcells=subcells, window=coupling.window_for(clumps, dx), force=force))
     dt = cfl * dx / (velocity or 2.0 * u_mean)
     # the substeps for every stone in play at once (fed stones start masked out: ``stones``
@@ -173,6 +228,11 @@ def channel_reach(*, length: float = 2.0, width: float = 0.3, dx: float = 0.02, 
     inlet = {"inflow": {"x-": 0.0}, "inflow_fraction": {"x-": np.broadcast_to(wet, (ny, nz))}} if open_ends else {}
     params = make_params(cfg, dx=dx, dt=dt, rho=1000.0, mu=1e-3, rho_g=1.2, mu_g=1.8e-5, rho_s=rho_s, gravity=g,
                          pressure_gradient=(1.2 * g[0], 0.0, 0.0), stones=dp, dtype=dtype, **inlet)
+    if bed_law == "log":                 # the water's bed: flat at the spheres' mean solid level
+        zlo = np.arange(nz) * dx
+        flat = jnp.asarray(np.broadcast_to(np.clip((level - zlo) / dx, 0.0, 1.0), cfg.shape), params.dx.dtype)
+        params = dataclasses.replace(params, bed_fraction=flat, bed_roughness=jnp.asarray(roughness, params.dx.dtype),
+                                     bed_wall=bed_wall_faces(cfg, flat, roughness, dx, params.dx.dtype))
     f0 = np.broadcast_to(np.clip((surface - (zc - dx / 2)) / dx, 0.0, 1.0), cfg.shape)
     # a 1/7-power profile over the water from the lowest bed top, zero in the bed's solid
     # (x faces: the mean of the two cells' bed fraction) and in the air, scaled to carry q
@@ -193,7 +253,9 @@ def channel_reach(*, length: float = 2.0, width: float = 0.3, dx: float = 0.02, 
     state = init_state(cfg, params, velocity=(u0, np.zeros(cfg.face_shape(1)), np.zeros(cfg.face_shape(2))),
                        pressure=np.broadcast_to(p_col, cfg.shape), liquid=f0, stones=ds)
     info = {"q": q, "u_mean": u_mean, "k_s": k_s, "froude": u_mean / math.sqrt(9.81 * depth), "cells": cfg.shape,
-            "bed_spheres": int(bed.radii.shape[0])}
+            "bed_spheres": int(bed.radii.shape[0]), "bed_law": bed_law}
+    if level is not None:
+        info.update(bed_level=level, bed_roughness=roughness)
     return Reach(config=cfg, params=params, state=state, dt=dt, depth=depth, bed_top=bed_base, info=info)
 
 
@@ -346,7 +408,7 @@ def from_spec(spec: dict, dtype=None):
         raise ValueError(f"[stones] release_x = {s['release_x']}: must be < [channel] length = {c['length']}")
     reach = channel_reach(length=c["length"], width=c["width"], dx=c["dx"], slope=c["slope"],
                           discharge=c["discharge"], channel_width=c["channel_width"], air=c["air"], top=c["top"], depth=c["depth"] or None,
-                          bed_radius=(b["radius_min"], b["radius_max"]), top_range=b["top_range"], seed=b["seed"],
+                          bed_radius=(b["radius_min"], b["radius_max"]), top_range=b["top_range"], bed_law=b["law"], bed_roughness=b["roughness"] or None, seed=b["seed"],
                           shapes=tuple(s["shapes"]), diameters=tuple(s["diameters"]), rho_s=s["density"],
                           release_x=s["release_x"], subcells=s["subcells"], force=s["force"], law=k["law"], E=k["E"], h=k["h"],
                           mu=k["mu"], cfl=r["cfl"], dtype=dtype)
@@ -414,7 +476,7 @@ def cloud_from_spec(spec: dict, dtype=None):
     reach = cloud_reach(grain_sizes=[tuple(g) for g in cl["grain_sizes"]], shapes=tuple(s["shapes"]),
                         concentration=cl["concentration"], mass_per_area=cl["mass_per_area"] or None, length=c["length"], width=c["width"],
                         dx=c["dx"], slope=c["slope"], discharge=c["discharge"], channel_width=c["channel_width"],
-                        air=c["air"], top=c["top"], depth=c["depth"] or None, bed_radius=(b["radius_min"], b["radius_max"]), top_range=b["top_range"],
+                        air=c["air"], top=c["top"], depth=c["depth"] or None, bed_radius=(b["radius_min"], b["radius_max"]), top_range=b["top_range"], bed_law=b["law"], bed_roughness=b["roughness"] or None,
                         seed=b["seed"], rho_s=s["density"], subcells=s["subcells"], force=s["force"], law=k["law"], E=k["E"],
                         h=k["h"], mu=k["mu"], cfl=r["cfl"], dtype=dtype)
     if r["spin_up"] > 0:
@@ -441,7 +503,7 @@ def fed_from_spec(spec: dict, dtype=None):
                               feed_x=(fd["x_min"], fd["x_max"]), outlet_margin=fd["outlet_margin"],
                               length=c["length"], width=c["width"], dx=c["dx"], slope=c["slope"],
                               discharge=c["discharge"], channel_width=c["channel_width"], air=c["air"], top=c["top"], depth=c["depth"] or None,
-                              bed_radius=(b["radius_min"], b["radius_max"]), top_range=b["top_range"],
+                              bed_radius=(b["radius_min"], b["radius_max"]), top_range=b["top_range"], bed_law=b["law"], bed_roughness=b["roughness"] or None,
                               seed=b["seed"], rho_s=s["density"], subcells=s["subcells"], force=s["force"], law=k["law"], E=k["E"],
                               h=k["h"], mu=k["mu"], cfl=r["cfl"], dtype=dtype)
     run = {"dt": reach.dt, "steps": math.ceil(r["t_end"] / reach.dt - 1e-9), "stop_x": None, "feed": feed}

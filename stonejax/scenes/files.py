@@ -44,7 +44,8 @@ _CHANNEL_SCHEMA = {
                 "channel_width": (float, "> 0", 1.0), "air": (float, "> 0", 0.5),
                 "top": (str, ("lid", "open"), "lid"), "depth": (float, ">= 0", 0.0)},
     "bed": {"radius_min": (float, "> 0", 0.015), "radius_max": (float, "> 0", 0.025),
-            "top_range": (float, ">= 0", 0.02), "seed": (int, ">= 0", 0)},
+            "top_range": (float, ">= 0", 0.02), "seed": (int, ">= 0", 0),
+            "law": (str, ("resolved", "log"), "resolved"), "roughness": (float, ">= 0", 0.0)},
     "stones": {"shapes": ("shapes", None, ["compact"]), "diameters": ("positives", None, [0.06]),
                "density": (float, "> 0", 2650.0), "release_x": (float, "> 0", 0.3), "subcells": (int, ">= 1", 2),
                "force": (str, ("balanced", "volume", "exchange"), "balanced")},
@@ -211,6 +212,10 @@ def read(name_or_path, overrides=()) -> dict:
                 out[table][key] = default
                 continue
             out[table][key] = _check(f"{where}: [{table}] {key}", kind, rule, got[key])
+    bed = out.get("bed")
+    if bed is not None and bed["roughness"] > 0 and bed["law"] != "log":
+        raise ValueError(f"{where}: [bed] roughness = {bed['roughness']!r}: must be 0 unless [bed] law = 'log' "
+                         f"(the resolved bed has no roughness law)")
     return out
 
 
