@@ -148,6 +148,8 @@ def test_cloud_run_records_statistics_and_restarts_them_bitwise(tmp_path, capsys
     (["--set", "cloud.concentration=1.5"], "[cloud] concentration = 1.5: must be in (0, 1)"),
     (["--set", "run.stats_start=9"], "[run] stats_start = 9.0: must be < t_end"),
     (["--set", "run.spin_up=-1"], "[run] spin_up = -1"),
+    (["--set", "bed.law=resolved", "--set", "bed.roughness=0.04"], "[bed] roughness = 0.04: must be 0 unless [bed] law = 'log'"),
+    (["--set", "bed.law=smooth"], "[bed] law = 'smooth': must be one of ['resolved', 'log']"),
     (["--set", "stones.diameters=[0.06]"], "[stones] diameters: unknown key"),
 ])
 def test_bad_cloud_input_is_one_line_and_writes_nothing(tmp_path, capsys, args, needle):

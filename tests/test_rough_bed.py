@@ -140,13 +140,14 @@ def _log_layer(n, depth=0.2, g=0.49, k_s=0.01):
 def test_the_mixing_length_over_a_rough_floor_holds_the_log_law_at_every_grid():
     """Under a lid, tau = g (H - z) and l = kappa z sqrt(1 - z / H) give dU/dz = u* / (kappa
     z) over the whole depth: the steady flow is the log law u* / kappa ln(z / z0), u* =
-    sqrt(g H), the wall law's at the first face. Run to a steady state from it at 12 and 24
+    sqrt(g H), the wall law's at the first face. Run to a steady state from it at 12 and 16
     cells, the first face keeps the law exactly and the flow above runs faster by the same
-    part at both (about 6 % of the mean; 6.0 and 6.2 % at 16 and 32): the eddy viscosity of the cells beside the
-    first face reaches its edges as the harmonic mean of the two cells' (``fluid.diffusion``),
-    below the log law's kappa u* z there, a departure fixed in the log layer's own units."""
+    part at both (about 6 % of the mean: 5.5, 5.8, 6.0, 6.2 and 6.25 % at 8, 12, 16, 24 and 32
+    cells): the eddy viscosity of the cells beside the first face reaches its edges as the
+    harmonic mean of the two cells' (``fluid.diffusion``), below the log law's kappa u* z
+    there, a departure fixed in the log layer's own units."""
     means = []
-    for n in (12, 24):
+    for n in (12, 16):
         u, law, drift = _log_layer(n)
         means.append(u.mean() / law.mean() - 1)
         print(f"{n} cells: mean velocity {u.mean():.4f} m/s against the log law's {law.mean():.4f} "

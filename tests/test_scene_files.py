@@ -60,3 +60,36 @@ def test_stone_outside_the_box_is_refused(tmp_path):
                  "[run]\ndt = 0.001\n")
     with pytest.raises(ValueError, match=r"stone 0: reaches x"):
         files.load(str(f))
+
+
+@pytest.mark.parametrize("overrides, message", [
+    (["bed.law='resolved'", "bed.roughness=0.04"], r"\[bed\] roughness = 0.04: must be 0 unless \[bed\] law = 'log'"),
+    (["bed.law='smooth'"], r"\[bed\] law = 'smooth': must be one of"),
+    (["bed.law='log'", "bed.roughness=-0.01"], r"\[bed\] roughness = -0.01: must be >= 0"),
+])
+def test_bad_bed_laws_are_refused_before_any_compute(overrides, message):
+    with pytest.raises(ValueError, match=message):
+        files.read("stone_cloud_reach", overrides)
+
+
+@pytest.mark.parametrize("scene, law", [("one_stone", "resolved"), ("stone_cloud_reach", "log"),
+                                        ("stone_cloud", "resolved")])
+def test_every_channel_scene_hands_its_bed_law_to_the_reach(scene, law, monkeypatch):
+    from stonejax.scenes import channel
+
+    class Built(Exception):
+        pass
+
+    def reach(**kw):
+        raise Built(kw)
+
+    monkeypatch.setattr(channel, "channel_reach", reach)
+    with pytest.raises(Built) as got:
+        files.load(scene, overrides=["bed.law='log'", "bed.roughness=0.03"])
+    assert got.value.args[0]["bed_law"] == "log" and got.value.args[0]["bed_roughness"] == 0.03
+    with pytest.raises(Built) as got:
+        files.load(scene, overrides=["bed.law='resolved'"])
+    assert got.value.args[0]["bed_law"] == "resolved" and got.value.args[0]["bed_roughness"] is None
+    with pytest.raises(Built) as got:
+        files.load(scene)
+    assert got.value.args[0]["bed_law"] == law

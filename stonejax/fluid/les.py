@@ -32,8 +32,12 @@ at the bed's mean level), U_h the horizontal velocity there: the standard wall m
 large-eddy simulation over unresolved roughness (Piomelli & Balaras, Annu. Rev. Fluid Mech.
 34, 2002). The law is all the stress the bed takes: the viscous and eddy stress of the x and
 y momentum on every edge that touches a face of the bed (its top and the sides of its bumps)
-is dropped, and the bed's resolved relief acts through the pressure alone. ``bed_wall_heights`` finds those faces once from the bed's fraction;
-``rough_bed_acceleration`` is the model's -tau / (rho dx) on them.
+is dropped, and the bed's resolved relief acts through the pressure alone.
+``bed_wall_heights`` finds those faces once from the bed's fraction; ``rough_bed_acceleration``
+is the model's -tau / (rho dx) on them. Over the resolved spheres the law adds to the form drag
+of the bed's one-cell staircase, which falls with the cell (README, Known limits); the channel
+scenes' ``bed_law = "log"`` lays the water's bed flat at the spheres' mean solid level instead,
+so that the law carries the bed's whole stress and converges with the grid.
 
 Mixing length (not in the paper; ``Config.mixing_length``). The stress of a developed open
 channel flow is carried by eddies of the size of the mixing length l_m = kappa d sqrt(1 - d /

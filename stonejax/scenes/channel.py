@@ -9,17 +9,28 @@ metres. The one-stone scene ends its run when the stone nears the downstream end
 its trajectory is one pass over the reach; ``cloud_reach`` keeps the stones circulating
 at the paper's concentration; ``fed_channel`` is the whole channel instead, fed with water
 through its upstream face and with stones at its upstream section, open downstream.
-Physics: (1)-(4) with the Smagorinsky model (3) and
-van Driest damping, the VOF free surface (6), the bed and stones as solid fraction (5), (7),
-the fluid force (10)-(11) and DEM contacts (12)-(15) with the bed, the walls and each other.
+Physics: (1)-(4) with the Smagorinsky model (3) (no van Driest damping: a bed of spheres is
+fully rough, ``fluid.les``), the VOF free surface (6), the bed and stones as solid fraction
+(5), (7), the fluid force (10)-(11) and DEM contacts (12)-(15) with the bed, the walls and
+each other.
+
+Bed law. How the water meets the bed (``bed_law``): ``"resolved"``, the paper's, the bed's
+spheres as solid fraction (5) that the merge holds at rest; its friction is the merge's at the
+spheres' diffuse, one-cell surface and falls with the cell (README, Known limits). ``"log"``
+(not in the paper): the water's bed is flat at the spheres' mean solid level (their solid
+volume per unit floor area, ``bed_level``), its stress the fully rough log law of roughness
+k_s on the first faces above it with the mixing-length eddy viscosity above
+(``fluid.les``, Rough bed, Mixing length); the stones still meet the spheres themselves in
+the DEM. Its default depth is the log law's normal depth (``log_law_depth``).
 
 Depth. A periodic reach cannot be fed a discharge, so the scene takes the depth of uniform
 flow for its discharge per unit width q = Q / W from the Manning-Strickler law,
 U = k_St R^(2/3) S^(1/2) with k_St = 21.1 / k_s^(1/6) (k_s the bed spheres' mean diameter;
 hydraulic radius R = h W / (W + 2 h)); the flow then develops under gravity from a velocity
-profile of that mean. The model's bed resists less than that law assumes, and its friction
+profile of that mean. The resolved bed resists less than that law assumes, and its friction
 falls with the cell (README, Known limits): ``depth`` takes the grid's own normal depth
-instead, and ``spin_up`` develops the water before the stones are released. Assumptions (the paper gives neither number; they are scene inputs):
+instead, and ``spin_up`` develops the water before the stones are released. Under the log bed
+law the depth is the log law's own. Assumptions (the paper gives neither number; they are scene inputs):
 the channel width W = 1.0 m, hence q = 0.5 m^2/s, and the stone shape "No. 1" taken as the
 library's "compact".
 """
@@ -407,8 +418,9 @@ def from_spec(spec: dict, dtype=None):
     if not s["release_x"] < c["length"]:
         raise ValueError(f"[stones] release_x = {s['release_x']}: must be < [channel] length = {c['length']}")
     reach = channel_reach(length=c["length"], width=c["width"], dx=c["dx"], slope=c["slope"],
-                          discharge=c["discharge"], channel_width=c["channel_width"], air=c["air"], top=c["top"], depth=c["depth"] or None,
-                          bed_radius=(b["radius_min"], b["radius_max"]), top_range=b["top_range"], bed_law=b["law"], bed_roughness=b["roughness"] or None, seed=b["seed"],
+                          discharge=c["discharge"], channel_width=c["channel_width"], air=c["air"], top=c["top"],
+                          depth=c["depth"] or None, bed_radius=(b["radius_min"], b["radius_max"]),
+                          top_range=b["top_range"], bed_law=b["law"], bed_roughness=b["roughness"] or None, seed=b["seed"],
                           shapes=tuple(s["shapes"]), diameters=tuple(s["diameters"]), rho_s=s["density"],
                           release_x=s["release_x"], subcells=s["subcells"], force=s["force"], law=k["law"], E=k["E"], h=k["h"],
                           mu=k["mu"], cfl=r["cfl"], dtype=dtype)
@@ -476,7 +488,8 @@ def cloud_from_spec(spec: dict, dtype=None):
     reach = cloud_reach(grain_sizes=[tuple(g) for g in cl["grain_sizes"]], shapes=tuple(s["shapes"]),
                         concentration=cl["concentration"], mass_per_area=cl["mass_per_area"] or None, length=c["length"], width=c["width"],
                         dx=c["dx"], slope=c["slope"], discharge=c["discharge"], channel_width=c["channel_width"],
-                        air=c["air"], top=c["top"], depth=c["depth"] or None, bed_radius=(b["radius_min"], b["radius_max"]), top_range=b["top_range"], bed_law=b["law"], bed_roughness=b["roughness"] or None,
+                        air=c["air"], top=c["top"], depth=c["depth"] or None, bed_radius=(b["radius_min"], b["radius_max"]),
+                        top_range=b["top_range"], bed_law=b["law"], bed_roughness=b["roughness"] or None,
                         seed=b["seed"], rho_s=s["density"], subcells=s["subcells"], force=s["force"], law=k["law"], E=k["E"],
                         h=k["h"], mu=k["mu"], cfl=r["cfl"], dtype=dtype)
     if r["spin_up"] > 0:
@@ -502,8 +515,9 @@ def fed_from_spec(spec: dict, dtype=None):
                               grain_sizes=[tuple(g) for g in fd["grain_sizes"]], shapes=tuple(s["shapes"]),
                               feed_x=(fd["x_min"], fd["x_max"]), outlet_margin=fd["outlet_margin"],
                               length=c["length"], width=c["width"], dx=c["dx"], slope=c["slope"],
-                              discharge=c["discharge"], channel_width=c["channel_width"], air=c["air"], top=c["top"], depth=c["depth"] or None,
-                              bed_radius=(b["radius_min"], b["radius_max"]), top_range=b["top_range"], bed_law=b["law"], bed_roughness=b["roughness"] or None,
+                              discharge=c["discharge"], channel_width=c["channel_width"], air=c["air"], top=c["top"],
+                              depth=c["depth"] or None, bed_radius=(b["radius_min"], b["radius_max"]),
+                              top_range=b["top_range"], bed_law=b["law"], bed_roughness=b["roughness"] or None,
                               seed=b["seed"], rho_s=s["density"], subcells=s["subcells"], force=s["force"], law=k["law"], E=k["E"],
                               h=k["h"], mu=k["mu"], cfl=r["cfl"], dtype=dtype)
     run = {"dt": reach.dt, "steps": math.ceil(r["t_end"] / reach.dt - 1e-9), "stop_x": None, "feed": feed}
