@@ -36,10 +36,11 @@ class Config:
         is recorded in the field after construction.
       les: Smagorinsky eddy viscosity (3) on or off.
       van_driest: damp nu_t near no-slip walls.
-      mixing_length: with ``les``, nu_t = max(Cs dx, l_m)^2 sqrt(2 S_ij S_ij) with the open
-        channel's mixing length l_m = kappa d sqrt(1 - d / h) over a bed (``fluid.les``; it
-        needs ``Params.bed_fraction``): the grid's Smagorinsky length where the grid resolves
-        the eddies that carry the stress, the developed flow's where it does not.
+      mixing_length: with ``les``, nu_t = max((Cs dx)^2 sqrt(2 S_ij S_ij), kappa u* d (1 - d
+        / h)), the open channel's mixing-length eddy viscosity over a rough bed (``fluid.les``;
+        it needs ``Params.bed_fraction`` and ``Params.bed_roughness``, whose wall law gives
+        u*): Smagorinsky's where the grid resolves the eddies that carry the stress, the
+        developed flow's where it does not.
       solid_field: the State carries a solid fraction ``a`` in (4) (held fixed until the
         stones are coupled), which makes the density variable.
       free_surface: the State carries the liquid fraction ``f`` of (4), transported by the

@@ -96,20 +96,30 @@ def test_a_roughness_the_first_face_cannot_carry_is_refused_before_any_compute()
         sj.make_params(cfg, dx=0.1, dt=0.01, bed_roughness=0.01)
 
 
-def test_mixing_length_is_the_open_channels_over_the_bed_level_and_zero_in_the_air():
-    from stonejax.fluid.les import mixing_length_floor
+def test_mixing_length_viscosity_is_the_open_channels_parabola_over_the_bed_level():
+    """nu_m = kappa u* d (1 - d / h) from the bed's mean level to the surface, zero in the bed
+    and the air, with u* the column's from the wall law's stress on its faces."""
+    from stonejax.fluid.les import friction_velocity, mixing_length_viscosity
     dx, nz = 0.01, 30
+    kinds = (scenes.PERIODIC, ("free_slip", "free_slip"), ("no_slip", "free_slip"))
     bed = np.zeros((2, 1, nz))
     bed[:, 0, :3] = [1.0, 1.0, 0.5]                    # level 0.025 m
     water = np.zeros((2, 1, nz))
     water[:, 0, :20] = 1.0
     water[:, 0, 20] = 0.4                               # surface 0.204 m: depth 0.179 m
-    l = np.asarray(mixing_length_floor(jnp.asarray(bed), jnp.asarray(water), dx))
+    wall_x = np.zeros((2, 1, nz))                       # the wall law's -tau / (rho dx) on the first faces
+    wall_x[:, 0, 3] = -0.04 / dx                        # tau_x / rho = 0.04 m^2/s^2 in both columns
+    wall_y = np.zeros((2, 2, nz))
+    wall_y[0, :, 3] = -0.03 / dx                        # tau_y / rho = 0.03 in the first only
+    u_star = friction_velocity((jnp.asarray(wall_x), jnp.asarray(wall_y)), dx, kinds)
+    np.testing.assert_allclose(np.asarray(u_star)[:, 0, 0], np.sqrt([0.05, 0.04]), rtol=1e-12)
+    u_star = jnp.asarray([[[0.2]], [[0.3]]])
+    nu = np.asarray(mixing_length_viscosity(jnp.asarray(bed), jnp.asarray(water), dx, u_star))
     z = (np.arange(nz) + 0.5) * dx
     d = np.maximum(z - 0.025, 0.0)
-    expect = KARMAN * d * np.sqrt(np.clip(1 - d / 0.179, 0, 1))
-    np.testing.assert_allclose(l[0, 0], expect, rtol=1e-12, atol=1e-15)
-    assert l[0, 0, 0] == 0 and np.all(l[0, 0, 21:] == 0)
+    expect = KARMAN * d * np.clip(1 - d / 0.179, 0, 1)
+    np.testing.assert_allclose(nu[:, 0], np.array([0.2, 0.3])[:, None] * expect, rtol=1e-12, atol=1e-16)
+    assert np.all(nu[:, 0, 0] == 0) and np.all(nu[:, 0, 21:] == 0)
 
 
 def _log_layer(n, depth=0.2, g=0.49, k_s=0.01):
@@ -138,14 +148,14 @@ def _log_layer(n, depth=0.2, g=0.49, k_s=0.01):
 
 
 def test_the_mixing_length_over_a_rough_floor_holds_the_log_law_at_every_grid():
-    """Under a lid, tau = g (H - z) and l = kappa z sqrt(1 - z / H) give dU/dz = u* / (kappa
+    """Under a lid, tau = g (H - z) and nu_m = kappa u* z (1 - z / H) give dU/dz = u* / (kappa
     z) over the whole depth: the steady flow is the log law u* / kappa ln(z / z0), u* =
     sqrt(g H), the wall law's at the first face. Run to a steady state from it at 12 and 16
     cells, the first face keeps the law exactly and the flow above runs faster by the same
-    part at both (about 6 % of the mean: 5.5, 5.8, 6.0, 6.2 and 6.25 % at 8, 12, 16, 24 and 32
+    part at both (about 4 % of the mean: 3.5, 3.9, 4.1, 4.4 and 4.5 % at 8, 12, 16, 24 and 32
     cells): the eddy viscosity of the cells beside the first face reaches its edges as the
-    harmonic mean of the two cells' (``fluid.diffusion``), below the log law's kappa u* z
-    there, a departure fixed in the log layer's own units."""
+    harmonic mean of the two cells' (``fluid.diffusion``), 0.75 kappa u* dx on the first edge
+    against the law's kappa u* dx, a departure fixed in the log layer's own units."""
     means = []
     for n in (12, 16):
         u, law, drift = _log_layer(n)
@@ -154,5 +164,5 @@ def test_the_mixing_length_over_a_rough_floor_holds_the_log_law_at_every_grid():
               f"({100 * means[-1]:+.2f} %), first face {u[0] / law[0] - 1:+.1e}, |du/dt| {drift:.1e} m/s^2")
         assert drift < 1e-4 * 0.49
         np.testing.assert_allclose(u[0], law[0], rtol=1e-5)
-    assert 0 < means[0] < 0.07 and 0 < means[1] < 0.07
+    assert 0 < means[0] < 0.05 and 0 < means[1] < 0.05
     assert abs(means[1] - means[0]) < 0.005

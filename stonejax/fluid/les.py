@@ -45,11 +45,23 @@ h) (d the height over the bed, h the depth; Nezu & Nakagawa, Turbulence in Open-
 Flows, 1993, ch. 4), 0.02-0.03 m in a 0.2 m deep channel, where the Smagorinsky length of
 (3) at a 0.01-0.02 m cell is Cs dx = 0.0017-0.0035 m. A grid of 7-15 cells over the depth
 does not resolve those eddies, and the resolved stress plus (3) carry a part of the weight of
-the water only (README, The paper's channel). ``mixing_length_floor`` gives l_m, measured
-from the bed's mean solid level of each column (as the log law) with h from the column's
-water; the eddy viscosity takes the larger of the two lengths, so a grid fine enough to
-resolve the eddies (Cs dx > l_m) is Smagorinsky's again, and over the bed the mean flow
-follows the log law of the wall model above.
+the water only (README, The paper's channel). In the developed flow, where tau = rho u*^2 (1 -
+d / h) and dU/dz = u* / (kappa d), the mixing length's eddy viscosity l_m^2 dU/dz is the
+parabolic profile
+
+    nu_m = kappa u* d (1 - d / h),
+
+and ``mixing_length_viscosity`` gives it, d measured from the bed's mean solid level of each
+column (the log law's origin), h from the column's water, and u* the column's friction
+velocity from the wall law above, u*^2 = |tau_b| / rho (``rough_bed_acceleration``): its
+largest value, kappa u* h / 4, is 0.002 m^2/s in the paper's channel. The eddy viscosity is the
+larger of (3) and nu_m, so a grid fine enough to resolve the eddies is Smagorinsky's again,
+and over the bed the mean flow follows the log law of the wall model. The profile, rather than
+l_m^2 times the local strain: the local strain beside a stone or across the free surface is a
+jump of one cell (from a stone's velocity to the water's, from the water's to the air's, or in
+a stone's wake, 40-80 1/s against a mean shear of 2-5 1/s at 0.02 m cells), and l_m^2 on it gave
+20 times the profile's eddy viscosity and broke the explicit viscous limit within 20 steps of a
+cloud of stones.
 
 Van Driest damping is for the viscous sublayer of a smooth wall. It measures y+ from the
 domain's no-slip walls, with u_tau from the slip of the wall-adjacent cells; over a bed of
@@ -201,26 +213,34 @@ def rough_bed_acceleration(u, kinds, heights, roughness, bed_faces, dx, weight=N
     return tuple(acc), tuple(cut)
 
 
-def mixing_length_floor(bed_fraction, water, dx):
-    """l_m = kappa d sqrt(1 - d / h) at cell centres [m] (module docstring), 0 in the bed and
-    over the water: d = z - (the column's bed solid height), h = (the column's water height
-    over the bed), from the bed's cell fraction and the cells' water fraction ``water``."""
+def mixing_length_viscosity(bed_fraction, water, dx, u_star):
+    """nu_m = kappa u* d (1 - d / h) at cell centres [m^2/s] (module docstring), 0 in the bed
+    and over the water: d = z - (the column's bed solid height), h = (the column's water height
+    over the bed), from the bed's cell fraction and the cells' water fraction ``water``;
+    ``u_star``: the columns' friction velocity [m/s] (``friction_velocity``)."""
     nz = bed_fraction.shape[-1]
     z = (jnp.arange(nz) + 0.5) * dx
     bed = jnp.minimum(bed_fraction, 1.0)
     level = jnp.sum(bed, axis=-1, keepdims=True) * dx
     depth = jnp.sum(jnp.clip(water, 0.0, 1.0) * (1.0 - bed), axis=-1, keepdims=True) * dx
     d = jnp.maximum(z - level, 0.0)
-    ratio = jnp.clip(1.0 - d / jnp.maximum(depth, dx), 0.0, 1.0)
-    return KARMAN * d * _safe_sqrt(ratio)
+    return KARMAN * u_star * d * jnp.clip(1.0 - d / jnp.maximum(depth, dx), 0.0, 1.0)
+
+
+def friction_velocity(wall, dx, kinds):
+    """The friction velocity u* = (|tau_b| / rho)^(1/2) of each column [m/s], shape (nx, ny,
+    1), from the wall law's acceleration ``wall`` on the x and y faces
+    (``rough_bed_acceleration``): tau_c / rho = -wall_c dx, summed over the column and
+    averaged from the two faces of each cell to its centre."""
+    tau = tuple(jnp.sum(-w * dx, axis=-1, keepdims=True) for w in wall[:2])
+    tx, ty = faces_to_cells(tau + (jnp.zeros_like(tau[0][:1, :1]),), kinds)[:2]
+    return _safe_sqrt(_safe_sqrt(tx**2 + ty**2))
 
 
 def smagorinsky(padded, width, shape, dx, cs, damping=None, floor=None, cut=None, kinds=None):
-    """Eddy viscosity nu_t of (3) at cell centres [m^2/s]; with ``floor`` (a length at cell
-    centres [m], ``mixing_length_floor``) the length is the larger of Cs dx (damped) and it;
-    ``cut``: the rough bed's edges, left out of the strain (``strain_rate_magnitude``)."""
+    """Eddy viscosity nu_t of (3) at cell centres [m^2/s]; with ``floor`` (a viscosity at cell
+    centres [m^2/s], ``mixing_length_viscosity``) the larger of (3) and it; ``cut``: the rough
+    bed's edges, left out of the strain (``strain_rate_magnitude``)."""
     rate = strain_rate_magnitude(padded, width, shape, dx, cut, kinds)
     length2 = (cs * dx) ** 2 if damping is None else (cs * dx) ** 2 * damping
-    if floor is not None:
-        length2 = jnp.maximum(length2, floor**2)
-    return length2 * rate
+    return length2 * rate if floor is None else jnp.maximum(length2 * rate, floor)

@@ -22,7 +22,7 @@ from ..boundaries import apply_velocity_bc, pad_cells, pad_velocity_component
 from ..ops import cell_to_faces, faces_to_cells, gradient
 from .advection import advection
 from .diffusion import viscous_stress_divergence, viscous_uniform
-from .les import mixing_length_floor, rough_bed_acceleration, smagorinsky, van_driest_damping
+from .les import friction_velocity, mixing_length_viscosity, rough_bed_acceleration, smagorinsky, van_driest_damping
 
 
 def explicit_acceleration(config, params, u, rho, mu, rho_f, viscous: bool = False, fluid_share=None):
@@ -55,7 +55,9 @@ def explicit_acceleration(config, params, u, rho, mu, rho_f, viscous: bool = Fal
                 if params.bed_fraction is None:
                     raise ValueError("Config.mixing_length: needs a bed (Params.bed_fraction); this scene has none")
                 water = (rho - params.rho_g) / (params.rho_l - params.rho_g)
-                floor = mixing_length_floor(params.bed_fraction, water, dx)
+                if wall is None:
+                    raise ValueError("Config.mixing_length: needs the rough bed's wall law (Params.bed_roughness)")
+                floor = mixing_length_viscosity(params.bed_fraction, water, dx, friction_velocity(wall, dx, kinds))
             nu_t = smagorinsky(padded, w, config.shape, dx, params.cs, damping, floor, cut, kinds)
             mu_eff = mu_eff + rho * nu_t
         visc, nu_max = viscous_stress_divergence(padded, w, shapes, dx, pad_cells(mu_eff, kinds, 1), rho_f, cut)

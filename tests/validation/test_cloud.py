@@ -55,20 +55,24 @@ def test_cloud_profiles_are_finite_and_forces_balance_the_weight():
     assert bal["residual"] < 0.10
 
 
-def test_stones_released_into_the_developed_flow_of_the_normal_depth_move_faster():
-    """The same reach at this grid's normal depth for the paper's q (0.15 m at 0.02 m cells,
-    README: the water's spin-up): the water spun up 8 s without the stones carries 0.5 m2/s
-    within 5 % (measured 0.496), and the stones released into it move at more than 1.4 m/s
+def test_stones_released_into_the_developed_flow_of_the_log_bed_law_move_faster():
+    """The same reach under the log bed law (``bed_law = "log"``, the scene's: the water over a
+    flat bed at the spheres' mean level, the rough log law and the mixing-length eddy
+    viscosity) at that law's normal depth for the paper's q (0.160 m over the bed's base): the
+    water spun up 4 s without the stones carries 0.5 m2/s within 7 % (measured 0.477; the
+    model runs below the law by the layer under its first face and above it by the column's 4
+    %, tests/test_rough_bed.py), and the stones released into it move at more than 1.4 m/s
     over their first second, twice the 0.7 m/s of the first second from the start's profile
-    (measured 1.8). The air over the supercritical surface may set the CFL bit (traced: 0.501
-    at 0.29 s, in air); no other bit."""
-    r = spin_up(cloud_reach(length=2.0, width=0.3, dx=0.02, cfl=0.25, depth=0.15, dtype=jnp.float32), 8.0)
+    over the resolved bed (measured 1.96 after a 6 s spin-up at 0.482 m2/s). No error bit but the air's CFL bit (Known
+    limits): the bed's eddy viscosity on the local strain beside the stones broke the viscous
+    limit within 20 steps, its parabolic profile does not."""
+    r = spin_up(cloud_reach(length=2.0, width=0.3, dx=0.02, cfl=0.25, bed_law="log", dtype=jnp.float32), 4.0)
     q = float(channel_discharge(r.config, r.params, r.state))
     step = make_step(r.config)
     state, rec = stats.sample(step, r.config, r.params, r.state, n_records=round(1.0 / r.dt / 10), every=10)
     u_s = float(np.mean(rec["v"][:, rec["active"], 0]))
-    print(f"\nnormal depth 0.15 m, 8 s of spin-up: water {q:.3f} m2/s; stones over their first second "
-          f"{u_s:.2f} m/s; error bits {errors.describe(int(state.errors))}")
-    assert q == pytest.approx(0.5, rel=0.05)
+    print(f"\nlog bed law, depth {r.depth:.3f} m, 4 s of spin-up: water {q:.3f} m2/s; stones over their first "
+          f"second {u_s:.2f} m/s; error bits {errors.describe(int(state.errors))}")
+    assert q == pytest.approx(0.5, rel=0.07)
     assert int(state.errors) & ~errors.CFL == 0
     assert u_s > 1.4
