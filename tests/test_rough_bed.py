@@ -94,6 +94,10 @@ def test_a_roughness_the_first_face_cannot_carry_is_refused_before_any_compute()
     cfg = sj.Config((4, 4, 4))
     with pytest.raises(ValueError, match=r"bed_roughness = 0.01: needs a bed"):
         sj.make_params(cfg, dx=0.1, dt=0.01, bed_roughness=0.01)
+    cfg = sj.Config((4, 4, 4), les=True, mixing_length=True)
+    p = sj.make_params(cfg, dx=0.1, dt=0.01)
+    with pytest.raises(ValueError, match=r"Config.mixing_length = True: needs a bed .* this scene lacks both"):
+        jax.eval_shape(sj.make_step(cfg), sj.init_state(cfg, p), p)
 
 
 def test_mixing_length_viscosity_is_the_open_channels_parabola_over_the_bed_level():

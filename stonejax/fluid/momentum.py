@@ -52,11 +52,12 @@ def explicit_acceleration(config, params, u, rho, mu, rho_f, viscous: bool = Fal
                                              params.mu_l / params.rho_l, dx, params.a_plus)
             floor = None
             if config.mixing_length:
-                if params.bed_fraction is None:
-                    raise ValueError("Config.mixing_length: needs a bed (Params.bed_fraction); this scene has none")
+                if params.bed_fraction is None or wall is None:
+                    raise ValueError("Config.mixing_length = True: needs a bed (Params.bed_fraction) under the rough "
+                                     "bed's wall law (Params.bed_roughness); this scene lacks "
+                                     + ("both" if params.bed_fraction is None and wall is None else
+                                        "the bed" if wall is not None else "the wall law"))
                 water = (rho - params.rho_g) / (params.rho_l - params.rho_g)
-                if wall is None:
-                    raise ValueError("Config.mixing_length: needs the rough bed's wall law (Params.bed_roughness)")
                 floor = mixing_length_viscosity(params.bed_fraction, water, dx, friction_velocity(wall, dx, kinds))
             nu_t = smagorinsky(padded, w, config.shape, dx, params.cs, damping, floor, cut, kinds)
             mu_eff = mu_eff + rho * nu_t

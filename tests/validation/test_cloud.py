@@ -59,7 +59,7 @@ def test_stones_released_into_the_developed_flow_of_the_log_bed_law_move_faster(
     """The same reach under the log bed law (``bed_law = "log"``, the scene's: the water over a
     flat bed at the spheres' mean level, the rough log law and the mixing-length eddy
     viscosity) at that law's normal depth for the paper's q (0.160 m over the bed's base): the
-    water spun up 4 s without the stones carries 0.5 m2/s within 7 % (measured 0.477; the
+    water spun up 4 s without the stones carries 0.5 m2/s within 7 % (measured 0.476; the
     model runs below the law by the layer under its first face and above it by the column's 4
     %, tests/test_rough_bed.py), and the stones released into it move at more than 1.4 m/s
     over their first second, twice the 0.7 m/s of the first second from the start's profile
