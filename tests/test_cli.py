@@ -109,7 +109,7 @@ def test_restart_from_another_scene_is_refused(tmp_path, capsys):
     assert sorted(p.name for p in pathlib.Path(out).iterdir()) == before
 
 
-CLOUD = ["channel.dx=0.03", "channel.width=0.3", "channel.length=0.6", "run.t_end=0.1", "run.stats_start=0.02",
+CLOUD = ["channel.dx=0.03", "channel.width=0.3", "channel.length=0.6", "run.t_end=0.1", "run.stats_start=0.015",
          "run.cfl=0.2"]
 
 
@@ -132,7 +132,7 @@ def test_cloud_run_records_statistics_and_restarts_them_bitwise(tmp_path, capsys
     cli.run_scene("stone_cloud_reach", part, steps=20, restart=part / "snap_00000010.h5", **kw)
     assert "alone" not in capsys.readouterr().err                  # the restart does not spin up again
     a, b = cli.read_stats(whole), cli.read_stats(part)
-    assert a["t"].shape == (2,) and a["x"].shape[1] > 5          # two records of the cloud's stones
+    assert a["t"].shape == (2,) and a["x"].shape[1] == 5         # two records of the cloud's five stones
     for k in stats.SERIES:
         assert np.array_equal(a[k], b[k]), k
     with pytest.raises(ValueError, match="records in .* end at t"):    # the abandoned snapshot at 30: records end at 20
