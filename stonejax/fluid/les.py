@@ -37,7 +37,8 @@ is dropped, and the bed's resolved relief acts through the pressure alone.
 is the model's -tau / (rho dx) on them. Over the resolved spheres the law adds to the form drag
 of the bed's one-cell staircase, which falls with the cell (README, Known limits); the channel
 scenes' ``bed_law = "log"`` lays the water's bed flat at the spheres' mean solid level instead,
-so that the law carries the bed's whole stress and converges with the grid.
+so that the law carries the bed's whole stress: 0.5 m^2/s within 4 % at 0.02 m cells and 2 %
+at 0.015 m, where the resolved bed's water differs by a quarter between those grids.
 
 Mixing length (not in the paper; ``Config.mixing_length``). The stress of a developed open
 channel flow is carried by eddies of the size of the mixing length l_m = kappa d sqrt(1 - d /
@@ -55,8 +56,9 @@ and ``mixing_length_viscosity`` gives it, d measured from the bed's mean solid l
 column (the log law's origin), h from the column's water, and u* the column's friction
 velocity from the wall law above, u*^2 = |tau_b| / rho (``rough_bed_acceleration``): its
 largest value, kappa u* h / 4, is 0.002 m^2/s in the paper's channel. The eddy viscosity is the
-larger of (3) and nu_m, so a grid fine enough to resolve the eddies is Smagorinsky's again,
-and over the bed the mean flow follows the log law of the wall model. The profile, rather than
+larger of (3) and nu_m: Smagorinsky's where the resolved strain calls for more (beside the
+stones, in their wakes) or the grid resolves the eddies, and over the bed the mean flow follows
+the log law of the wall model. The profile, rather than
 l_m^2 times the local strain: the local strain beside a stone or across the free surface is a
 jump of one cell (from a stone's velocity to the water's, from the water's to the air's, or in
 a stone's wake, 40-80 1/s against a mean shear of 2-5 1/s at 0.02 m cells), and l_m^2 on it gave
