@@ -151,6 +151,7 @@ def _log_layer(n, depth=0.2, g=0.49, k_s=0.01):
     return np.asarray(s.u[0][0, 0]), log_law, drift
 
 
+@pytest.mark.slow              # about 40 s: two grids run to a steady state
 def test_the_mixing_length_over_a_rough_floor_holds_the_log_law_at_every_grid():
     """Under a lid, tau = g (H - z) and nu_m = kappa u* z (1 - z / H) give dU/dz = u* / (kappa
     z) over the whole depth: the steady flow is the log law u* / kappa ln(z / z0), u* =
