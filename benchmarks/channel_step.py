@@ -7,7 +7,9 @@ compilation included) apart from the run time (second call, timed with
 ``block_until_ready``), the time per step and the throughput in Mcell-steps/s, for the
 coupled step, for the same step with the stone held (no DEM substeps: the fluid's share), and
 for the coupled step with the volume force alone (the balanced force evaluates the exchange
-force too: its cost).
+force too: its cost), and for the coupled step under the log bed law (``bed_law = "log"``: the
+wall law and the mixing length's eddy viscosity; its own reach, at that law's shallower
+depth, so compare the throughput).
 No peer runs this scene: jax-cfd has no
 free surface or stones, LIGGGHTS no fluid (``fluid_step.py`` and ``dem_throughput.py`` time
 the two halves against them).
@@ -47,14 +49,16 @@ def main():
     rows = []
     for dx in (float(v) for v in args.dx.split(",")):
         r = channel_reach(length=args.length, width=args.width, dx=dx, dtype=dtype)
-        cells = int(jnp.prod(jnp.asarray(r.config.shape)))
         volume = dataclasses.replace(r.config.coupling, force="volume")
-        variants = {"coupled": r.config,
-                    "stone_held": dataclasses.replace(r.config, move_stones=False),
-                    "coupled_volume_force": dataclasses.replace(r.config, coupling=volume)}
-        for name, cfg in variants.items():
-            compile_s, wall, out = time_scan(make_step(cfg), r.state, r.params, args.steps)
-            row = {"case": name, "dx": dx, "cells": list(r.config.shape), "n_sub": r.config.stones.n_sub,
+        log = channel_reach(length=args.length, width=args.width, dx=dx, bed_law="log", dtype=dtype)
+        variants = {"coupled": (r, r.config),
+                    "stone_held": (r, dataclasses.replace(r.config, move_stones=False)),
+                    "coupled_volume_force": (r, dataclasses.replace(r.config, coupling=volume)),
+                    "coupled_log_bed": (log, log.config)}
+        for name, (reach, cfg) in variants.items():
+            cells = int(jnp.prod(jnp.asarray(cfg.shape)))
+            compile_s, wall, out = time_scan(make_step(cfg), reach.state, reach.params, args.steps)
+            row = {"case": name, "dx": dx, "cells": list(cfg.shape), "n_sub": cfg.stones.n_sub,
                    "dtype": str(jnp.dtype(dtype)), "steps": args.steps, "compile_s": round(compile_s, 2),
                    "run_s": round(wall, 3), "ms_per_step": round(1e3 * wall / args.steps, 2),
                    "mcell_steps_per_s": round(cells * args.steps / wall / 1e6, 3),
