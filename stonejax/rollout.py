@@ -27,13 +27,16 @@ def scan_steps(step, state, params, n_steps: int, checkpoint: bool = True):
     return jax.lax.scan(body, state, None, length=n_steps)[0]
 
 
-@functools.partial(jax.jit, static_argnames=("step", "n_steps"))
+@functools.partial(jax.jit, static_argnames=("step",))
 def _chunk(step, state, params, n_steps):
-    return scan_steps(step, state, params, n_steps, checkpoint=False)
+    # the step count is an argument, not a constant: one program for every chunk length (a
+    # run's last, shorter chunk, a rerun after a dt cut), the same steps as scan_steps'
+    return jax.lax.fori_loop(0, n_steps, lambda _, s: step(s, params), state)
 
 
 def rollout(step, state, params, n_steps: int, chunk: int = 100, callback=None):
-    """Advance ``n_steps`` steps in jitted chunks of at most ``chunk`` steps.
+    """Advance ``n_steps`` steps in jitted chunks of at most ``chunk`` steps (forward only:
+    differentiate ``scan_steps``). The chunks of every length run one compiled program.
 
     ``callback(state)``, if given, is called on the host after every chunk. Raises
     ``SimulationError`` when a chunk set an error bit.

@@ -143,7 +143,8 @@ def sample(step, config, params, state, n_records: int, every: int, section=None
     fraction over the section (weighted by 1 - a: the water, not the stones); and, constant
     over the record: active (B,) (stones in play, from the clumps' masks), z (nz,) cell
     heights [m], mass, volume, diameter (B,), gravity (3,), dt, every, length, width, section.
-    The program is compiled once per (step, config, n_records, every, section)."""
+    The program is compiled once per (step, config, n_records): ``every`` and ``section`` are
+    its arguments."""
     for name, v in (("n_records", n_records), ("every", every)):
         if not (isinstance(v, int) and not isinstance(v, bool) and v >= 1):
             raise ValueError(f"sample: {name} = {v!r}: must be an integer >= 1")
@@ -157,7 +158,7 @@ def sample(step, config, params, state, n_records: int, every: int, section=None
         raise ValueError(f"sample: section = {section!r}: must be (x0, x1) with 0 <= x0 < x1 <= {L:.6g} m")
     xc = (np.arange(nx) + 0.5) * dx
     in_section = jnp.asarray((xc >= x0) & (xc < x1), params.dx.dtype)[:, None, None]
-    final, out = _sampler(step, config, n_records, every)(params, state, in_section)
+    final, out = _sampler(step, config, n_records)(params, state, in_section, every)
     rec = {k: np.asarray(v, float) for k, v in zip(SERIES, out)}
     clumps = params.stones.clumps
     rec.update(active=np.asarray(jnp.any(clumps.mask, axis=-1)), z=(np.arange(nz) + 0.5) * dx,
@@ -168,7 +169,7 @@ def sample(step, config, params, state, n_records: int, every: int, section=None
 
 
 @functools.lru_cache(maxsize=32)
-def _sampler(step, config, n_records, every):
+def _sampler(step, config, n_records):
     nx = config.shape[0]
 
     def water_profiles(s, in_section):
@@ -180,19 +181,20 @@ def _sampler(step, config, n_records, every):
         return (jnp.sum(w * uc, axis=(0, 1)) / jnp.maximum(wz, 1e-30),
                 jnp.sum(in_section * f, axis=(0, 1)) / (jnp.sum(in_section) * f.shape[1]))
 
-    def run(params, state, in_section):
+    def run(params, state, in_section, every):
         mass = params.stones.clumps.mass[:, None]
         g = params.stones.gravity
 
         def interval(s, _):
             v0 = s.stones.body.v
 
-            def inner(c, _):
+            def inner(_, carry):
+                c, total = carry
                 c = step(c, params)
-                return c, c.fluid_force[0]
+                return c, total + c.fluid_force[0]
 
-            s, ff = jax.lax.scan(inner, s, None, length=every)
-            fluid = jnp.mean(ff, axis=0)
+            s, ff = jax.lax.fori_loop(0, every, inner, (s, jnp.zeros_like(v0)))
+            fluid = ff / every
             contact = mass * (s.stones.body.v - v0) / (every * params.dt) - fluid - mass * g
             wu, lf = water_profiles(s, in_section)
             return s, (s.t, s.stones.body.x, s.stones.body.v, fluid, contact, collision_forces(config, params, s),
@@ -234,8 +236,12 @@ def profiles(rec: dict, *, bed_top: float, dz: float | None = None, top: float |
     tau_total (the weight of the mixture along the slope above each level, which the bed
     carries in uniform flow), tau_contact and sigma_contact (minus the contact force density
     integrated from the top: the shear and normal stress the stones pass down by contact),
-    tau_collision (the same for the stone-stone part alone); plus counts (stone samples per
-    bin) and the record window (t0, t1)."""
+    tau_collision (the same for the stone-stone part alone), and tau_kinetic, the momentum
+    the stones carry across levels by their motion, -sum m u'w' / (records x bin volume) over
+    the stones in each bin (u', w' about the bin's mean stone velocity; the kinetic stress of a
+    granular flow, rho_s c <u'w'>: in a steady run it closes each bin's budget, the net force
+    on the stones above a level integrated from the top); plus counts (stone samples per bin)
+    and the record window (t0, t1)."""
     t = rec["t"][start:]
     if t.size < 1:
         raise ValueError(f"profiles: start = {start}: the record has {rec['t'].size} entries")
@@ -262,6 +268,7 @@ def profiles(rec: dict, *, bed_top: float, dz: float | None = None, top: float |
 
     with np.errstate(invalid="ignore", divide="ignore"):
         stone_u = per_bin(v[..., 0]) / counts
+        stone_w = per_bin(v[..., 2]) / counts
     vol = np.broadcast_to(rec["volume"][None, :], sel.shape)
     out = {"zeta": 0.5 * (edges[:-1] + edges[1:]) - bed_top, "counts": counts, "stone_u": stone_u,
            "volume_density": per_bin(vol) / (n_rec * bin_vol), "window": (float(t[0]), float(t[-1]))}
@@ -298,6 +305,10 @@ def profiles(rec: dict, *, bed_top: float, dz: float | None = None, top: float |
     out["tau_contact"] = -from_top(out["contact_x"])
     out["sigma_contact"] = -from_top(out["contact_z"])
     out["tau_collision"] = -from_top(out["collision_x"])
+    m = np.broadcast_to(rec["mass"][None, :], sel.shape)
+    bb = np.clip(b, 0, nb_ - 1)
+    u_f, w_f = v[..., 0] - np.nan_to_num(stone_u)[bb], v[..., 2] - np.nan_to_num(stone_w)[bb]
+    out["tau_kinetic"] = -per_bin(m * u_f * w_f) / (n_rec * bin_vol)
     return out
 
 

@@ -1,6 +1,7 @@
 """The command line: the one-stone demo's outputs (XDMF naming datasets that exist, the
 trajectory and its chart), bitwise restart of a channel run, and bad input refused in one
 line before anything is written."""
+import importlib
 import json
 import pathlib
 import xml.etree.ElementTree as ET
@@ -47,7 +48,8 @@ def test_restart_is_bitwise_and_a_cfl_error_cuts_dt_and_reruns_the_chunk(tmp_pat
     sets the CFL bit. The run cuts dt to 0.8 of the stable step the error reports, reruns the
     chunk from its start and reaches t_end within a step, with the cut in run.json and in
     each snapshot; a run stopped before t_end and restarted from its snapshot goes on at the
-    cut step and ends bitwise where the uninterrupted run does (about a minute)."""
+    cut step and ends bitwise where the uninterrupted run does, with the programs it compiled
+    (about a minute)."""
     fast = ["channel.length=1.0", "run.cfl=1.2"]
     whole, part = tmp_path / "whole", tmp_path / "part"
     kw = dict(overrides=fast, every=10, float32=True, progress=False)
@@ -60,7 +62,9 @@ def test_restart_is_bitwise_and_a_cfl_error_cuts_dt_and_reruns_the_chunk(tmp_pat
     assert all(c["dt"] < 0.8 * dt0 for c in cuts) and summary["dt"] == cuts[-1]["dt"]
     assert 0.04 - 1e-6 <= summary["t"] < 0.04 + summary["dt"]
     cli.run_scene("one_stone", part, steps=10, **kw)            # stopped after the cut
+    programs = importlib.import_module("stonejax.rollout")._chunk._cache_size()
     cli.run_scene("one_stone", part, t_end=0.04, restart=True, **kw)
+    assert importlib.import_module("stonejax.rollout")._chunk._cache_size() == programs   # the restart compiles no step
     last = f"snap_{summary['steps']:08d}.h5"
     with h5py.File(whole / last, "r") as a, h5py.File(part / last, "r") as b:
         assert json.loads(a.attrs["dt_cuts"]) == cuts

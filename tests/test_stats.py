@@ -62,6 +62,24 @@ def test_profiles_of_a_hand_made_record():
         stats.profiles(rec, bed_top=0.04, start=9)
 
 
+def test_kinetic_stress_is_the_momentum_the_stones_carry_down():
+    """tau_kinetic of a stone that moves down while fast and up while slow: u' = +-a, w' =
+    -+b about its bin's mean, so it carries x-momentum downwards at m a b per bin volume; the
+    stones that move steadily carry none."""
+    rec = _record(n_rec=6)
+    a, b = 0.4, 0.25
+    sign = np.array([1.0, -1.0] * 3)
+    rec["v"][:, 2, 0] = 3.0 + a * sign
+    rec["v"][:, 2, 2] = 0.1 - b * sign
+    p = stats.profiles(rec, bed_top=0.04, dz=0.02)
+    bin_vol = 2.0 * 0.3 * 0.02
+    np.testing.assert_allclose(p["tau_kinetic"][7], rec["mass"][2] * a * b / bin_vol, rtol=1e-12)
+    np.testing.assert_allclose(np.delete(p["tau_kinetic"], 7), 0.0, atol=1e-12)
+    rec["v"][:, 2, 2] = 0.1 + b * sign                 # fast stones rising: the flux reverses
+    np.testing.assert_allclose(stats.profiles(rec, bed_top=0.04, dz=0.02)["tau_kinetic"][7],
+                               -rec["mass"][2] * a * b / bin_vol, rtol=1e-12)
+
+
 def test_sample_contact_force_is_the_dem_contact_force():
     """With one DEM substep per fluid step, the record's contact force (from the momentum
     change) equals the trapezoid of the DEM's own contact force at the two ends of the

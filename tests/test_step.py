@@ -25,6 +25,22 @@ def test_jit_equals_eager():
     np.testing.assert_allclose(eager.p, jitted.p, rtol=0, atol=1e-9)
 
 
+def test_chunks_of_every_length_run_one_program_and_equal_one_chunk_bitwise():
+    """7 steps in chunks of 3 (3, 3, 1) and in one chunk of 7: the same state bit for bit,
+    and one compiled program for the three lengths (a run's remainder recompiles nothing)."""
+    import importlib
+    ro = importlib.import_module("stonejax.rollout")     # the module (the package exports its function)
+    cfg, p, s = _cavity()
+    step = sj.make_step(cfg)
+    before = ro._chunk._cache_size()
+    chunked = sj.rollout(step, s, p, 7, chunk=3)
+    whole = sj.rollout(step, s, p, 7, chunk=7)
+    assert ro._chunk._cache_size() == before + 1
+    for a, b in zip(jax.tree_util.tree_leaves(chunked), jax.tree_util.tree_leaves(whole)):
+        np.testing.assert_array_equal(a, b)
+    assert int(whole.step) == 7
+
+
 def test_params_change_never_recompiles():
     cfg, p, s = _cavity()
     step = sj.make_step(cfg)

@@ -270,7 +270,10 @@ def read_snapshot(path, like, *, expect=None):
             out.append(a)
             continue
         sharding = getattr(leaf, "sharding", None)
-        x = jax.device_put(a, sharding) if sharding is not None else jnp.asarray(a)
+        # onto the template's devices where it is sharded over several; on one device left
+        # uncommitted as a fresh state is, so that the run's compiled programs serve it
+        spread = sharding is not None and len(getattr(sharding, "device_set", ())) > 1
+        x = jax.device_put(a, sharding) if spread else jnp.asarray(a)
         if x.dtype != a.dtype:
             raise ValueError(f"read_snapshot: leaf state/{name} is {a.dtype.name} but JAX made it "
                              f"{x.dtype.name}; enable jax_enable_x64 to read 64-bit snapshots")

@@ -94,6 +94,7 @@ def profiles_png(path, prof: dict, *, title=None):
     ax[5].plot(prof["tau_total"], z, label="total (mixture weight)")
     ax[5].plot(prof["tau_contact"], z, "--", label="stone contacts")
     ax[5].plot(prof["tau_collision"], z, ":", label="stone-stone")
+    ax[5].plot(prof["tau_kinetic"], z, "-.", label="stones' motion (kinetic)")
     ax[5].set_xlabel("shear stress from the surface [Pa] (Fig. 20)")
     ax[5].legend()
     t0, t1 = prof["window"]

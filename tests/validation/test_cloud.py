@@ -1,14 +1,20 @@
-"""The paper's cloud of stones on a reduced periodic reach (its Figures 14-20): the statistics
-module yields every profile with finite values, and the forces on the stones balance their
-weight on average within 10 % (slow; 2 m x 0.3 m at 0.02 m cells, float32, the paper's 1.5 %
-concentration: 1 s of spin-up, then 1 s of records every 10 steps). The time step is the
-reach's at CFL 0.25 for twice the Manning velocity: at 0.3 the air thrown up by a breaking
-crest at t = 0.17 s (|w| = 4.0 m/s) sets the CFL bit, and the fixed-step sampling cannot cut dt.
+"""The paper's cloud of stones on a reduced periodic reach (its Figures 14-20), under the
+scene's setting (``stone_cloud_reach``: the log bed law at its normal depth, the paper's 1.5 %
+concentration): the water spun up 4 s without the stones, then 2 s of records every 10 steps
+from the release (slow; 2 m x 0.3 m at 0.02 m cells, float32). The time step is the reach's
+at CFL 0.25 for twice the mean velocity: at 0.3 the air thrown up by a breaking crest sets the
+CFL bit, and the fixed-step sampling cannot cut dt.
 
-The balance is the stones' mean acceleration over their weight (``stats.force_balance``): the
-record's contact force is exact bookkeeping of the DEM's momentum (tests/test_stats.py), so
-this asserts that the run has reached a statistically steady state in which the water's force
-and the contacts carry the stones' weight."""
+Asserted: the water carries the paper's q within 7 % at the release (measured 0.476 m2/s: the
+model runs below the law by the layer under its first face and above it by the column's 4 %,
+tests/test_rough_bed.py); the stones move at more than 1.4 m/s over their first second
+(measured 1.95; from the start's 1/7-power profile over the resolved bed they moved at 0.7);
+no error bit but the air's CFL bit (Known limits); every profile of the statistics module is
+finite; and over the second second the forces on the stones balance their weight within 10 %
+(``stats.force_balance``, the stones' mean acceleration over their weight: the record's
+contact force is exact bookkeeping of the DEM's momentum, tests/test_stats.py, so this
+asserts a statistically steady state in which the water's force and the contacts carry the
+stones' weight; measured 3.4 %)."""
 import numpy as np
 import jax.numpy as jnp
 import pytest
@@ -21,58 +27,41 @@ from stonejax.step import make_step
 pytestmark = pytest.mark.slow
 
 
-def test_cloud_profiles_are_finite_and_forces_balance_the_weight():
-    r = cloud_reach(length=2.0, width=0.3, dx=0.02, cfl=0.25, dtype=jnp.float32)
+def test_cloud_in_the_developed_flow_profiles_are_finite_and_forces_balance_the_weight():
+    r = spin_up(cloud_reach(length=2.0, width=0.3, dx=0.02, cfl=0.25, bed_law="log", dtype=jnp.float32), 4.0)
+    q = float(channel_discharge(r.config, r.params, r.state))
     step = make_step(r.config)
-    spin = round(1.0 / r.dt / 10)
-    state, _ = stats.sample(step, r.config, r.params, r.state, n_records=spin, every=10)
-    state, rec = stats.sample(step, r.config, r.params, state, n_records=spin, every=10)
-    assert int(state.errors) == 0
+    n = round(1.0 / r.dt / 10)
+    state, first = stats.sample(step, r.config, r.params, r.state, n_records=n, every=10)
+    state, rec = stats.sample(step, r.config, r.params, state, n_records=n, every=10)
+    act = rec["active"]
+    u_first = float(np.mean(first["v"][:, act, 0]))
     prof = stats.profiles(rec, bed_top=r.bed_top)
+    bal = stats.force_balance(rec)
+    u_s = float(np.mean(rec["v"][:, act, 0]))
     seen = prof["counts"] > 0
+    near = slice(0, 3)                                        # the lowest 0.06 m above the bed top
+    share = lambda k: float(np.mean(prof[k][near] / prof["tau_total"][near]))
+    print(f"\ncloud reach, log bed law, depth {r.depth:.3f} m, 4 s of spin-up: water {q:.3f} m2/s; "
+          f"{int(act.sum())} stones ({r.info['stone_mass']:.2f} kg); stones over their first second {u_first:.2f} m/s, "
+          f"over t = {prof['window'][0]:.2f}-{prof['window'][1]:.2f} s {u_s:.2f} m/s (paper 2.65); peak volume density "
+          f"{100 * prof['volume_density'].max():.1f} % (depth mean {100 * r.info['mass_per_area'] / 2650 / r.depth:.1f} %); "
+          f"share of the shear stress in the lowest 0.06 m: contacts {100 * share('tau_contact'):.0f} %, stone-stone "
+          f"{100 * share('tau_collision'):.0f} %, the stones' motion {100 * share('tau_kinetic'):.0f} % (paper: contacts "
+          f"and exchange about 70 %); force balance residual {100 * bal['residual']:.1f} % (fluid "
+          f"{bal['fluid'].round(2)}, contact {bal['contact'].round(2)}, weight {bal['weight'].round(2)} N); fluid + "
+          f"contact per height along x {np.round((prof['fluid_x'] + prof['contact_x'])[seen], 1)}, along z "
+          f"{np.round((prof['fluid_z'] + prof['contact_z'])[seen], 1)} N/m3; error bits {errors.describe(int(state.errors))}")
+    assert q == pytest.approx(0.5, rel=0.07)
+    assert u_first > 1.4
+    assert int(state.errors) & ~errors.CFL == 0
     assert seen.sum() >= 3                                    # stones found over several heights
     for k in ("stone_u", "fluid_x", "fluid_z", "contact_x", "contact_z", "collision_x", "collision_z"):
         assert np.all(np.isfinite(prof[k][seen])), k
     water = np.isfinite(prof["water_u"])
     assert water.sum() >= 0.5 * r.depth / 0.02
-    for k in ("volume_density", "tau_total", "tau_contact", "sigma_contact", "tau_collision"):
+    for k in ("volume_density", "tau_total", "tau_contact", "sigma_contact", "tau_collision", "tau_kinetic"):
         assert np.all(np.isfinite(prof[k])), k
     ex = prof["existence"]
     np.testing.assert_allclose(np.nansum(ex, axis=1)[np.isfinite(ex).all(axis=1)], 1.0)
-    bal = stats.force_balance(rec)
-    act = rec["active"]
-    u_s = float(np.mean(rec["v"][:, act, 0]))
-    near = slice(0, 3)                                        # the lowest 0.06 m above the bed top
-    share = float(np.mean(prof["tau_contact"][near] / prof["tau_total"][near]))
-    fx = prof["fluid_x"] + prof["contact_x"]
-    print(f"\ncloud reach, {int(act.sum())} stones ({r.info['stone_mass']:.2f} kg), t = {prof['window'][0]:.2f}-"
-          f"{prof['window'][1]:.2f} s: mean stone velocity {u_s:.2f} m/s (paper 2.65); peak volume density "
-          f"{100 * prof['volume_density'].max():.1f} % (depth mean {100 * r.info['mass_per_area'] / 2650 / r.depth:.1f} %);"
-          f" stone contacts carry {100 * share:.0f} % of the shear stress in the lowest 0.06 m (paper: contacts and "
-          f"exchange about 70 %); force balance residual {100 * bal['residual']:.1f} % "
-          f"(fluid {bal['fluid'].round(2)}, contact {bal['contact'].round(2)}, weight {bal['weight'].round(2)} N); "
-          f"fluid + contact along x per height [N/m3] {np.round(fx[seen], 1)}")
     assert bal["residual"] < 0.10
-
-
-def test_stones_released_into_the_developed_flow_of_the_log_bed_law_move_faster():
-    """The same reach under the log bed law (``bed_law = "log"``, the scene's: the water over a
-    flat bed at the spheres' mean level, the rough log law and the mixing-length eddy
-    viscosity) at that law's normal depth for the paper's q (0.160 m over the bed's base): the
-    water spun up 4 s without the stones carries 0.5 m2/s within 7 % (measured 0.476; the
-    model runs below the law by the layer under its first face and above it by the column's 4
-    %, tests/test_rough_bed.py), and the stones released into it move at more than 1.4 m/s
-    over their first second, twice the 0.7 m/s of the first second from the start's profile
-    over the resolved bed (measured 1.96 after a 6 s spin-up at 0.482 m2/s). No error bit but the air's CFL bit (Known
-    limits): the bed's eddy viscosity on the local strain beside the stones broke the viscous
-    limit within 20 steps, its parabolic profile does not."""
-    r = spin_up(cloud_reach(length=2.0, width=0.3, dx=0.02, cfl=0.25, bed_law="log", dtype=jnp.float32), 4.0)
-    q = float(channel_discharge(r.config, r.params, r.state))
-    step = make_step(r.config)
-    state, rec = stats.sample(step, r.config, r.params, r.state, n_records=round(1.0 / r.dt / 10), every=10)
-    u_s = float(np.mean(rec["v"][:, rec["active"], 0]))
-    print(f"\nlog bed law, depth {r.depth:.3f} m, 4 s of spin-up: water {q:.3f} m2/s; stones over their first "
-          f"second {u_s:.2f} m/s; error bits {errors.describe(int(state.errors))}")
-    assert q == pytest.approx(0.5, rel=0.07)
-    assert int(state.errors) & ~errors.CFL == 0
-    assert u_s > 1.4
