@@ -34,8 +34,10 @@ def test_chunks_of_every_length_run_one_program_and_equal_one_chunk_bitwise():
     step = sj.make_step(cfg)
     before = ro._chunk._cache_size()
     chunked = sj.rollout(step, s, p, 7, chunk=3)
+    after = ro._chunk._cache_size()
     whole = sj.rollout(step, s, p, 7, chunk=7)
-    assert ro._chunk._cache_size() == before + 1
+    sj.rollout(step, s, p, 5, chunk=5)
+    assert after <= before + 1 and ro._chunk._cache_size() == after     # (another test may have compiled it)
     for a, b in zip(jax.tree_util.tree_leaves(chunked), jax.tree_util.tree_leaves(whole)):
         np.testing.assert_array_equal(a, b)
     assert int(whole.step) == 7
