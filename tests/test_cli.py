@@ -62,9 +62,10 @@ def test_restart_is_bitwise_and_a_cfl_error_cuts_dt_and_reruns_the_chunk(tmp_pat
     assert all(c["dt"] < 0.8 * dt0 for c in cuts) and summary["dt"] == cuts[-1]["dt"]
     assert 0.04 - 1e-6 <= summary["t"] < 0.04 + summary["dt"]
     cli.run_scene("one_stone", part, steps=10, **kw)            # stopped after the cut
-    programs = importlib.import_module("stonejax.rollout")._chunk._cache_size()
+    chunk = importlib.import_module("stonejax.rollout")._chunk     # the module (the package exports its function)
+    programs = chunk._cache_size()
     cli.run_scene("one_stone", part, t_end=0.04, restart=True, **kw)
-    assert importlib.import_module("stonejax.rollout")._chunk._cache_size() == programs   # the restart compiles no step
+    assert chunk._cache_size() == programs                         # the restart compiles no step
     last = f"snap_{summary['steps']:08d}.h5"
     with h5py.File(whole / last, "r") as a, h5py.File(part / last, "r") as b:
         assert json.loads(a.attrs["dt_cuts"]) == cuts
