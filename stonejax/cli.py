@@ -11,11 +11,13 @@ and writes into DIR: HDF5 snapshots every K steps with the XDMF index ``fields.x
 reads it back) and ``run.json`` (steps, wall time, error bits); a cloud adds its statistics
 records, one part file per snapshot interval (``stats/part_<step>.h5``, joined by
 ``read_stats``), a fed channel ``feed.csv``. ``--restart`` continues from the newest snapshot
-in DIR (or the one named) and reproduces the uninterrupted run bitwise on the same device and
-dtype, a fed channel included (the feed's host record is stored in each snapshot); a snapshot
+in DIR (or the one named) and reproduces the uninterrupted run bitwise on the same device,
+dtype and XLA flags, a fed channel included (the feed's host record is stored in each snapshot); a snapshot
 of another scene (or other overrides) is refused. A neighbour-list overflow enlarges the
 DEM's lists and a CFL or viscous error cuts dt (``MAX_DT_CUTS``, ``DT_CUT``, ``MIN_DT``),
 each rerunning the chunk from its start; ``run.json`` and every snapshot record both.
+On the CPU, ``run`` and ``demo`` first ask XLA for its faster-compiling CPU code generator
+where the installed XLA has it (``stonejax.xla_flags``).
 Bad input (an unknown key, a value of the wrong type or out of range, an output path that is
 a file) is refused with one line naming it, before anything is computed or written.
 """
@@ -487,6 +489,9 @@ def main(argv=None):
     plot = sub.add_parser("plot", help="trajectory.png from the output folder of `stonejax run`")
     plot.add_argument("folder")
     args = parser.parse_args(argv)
+    if args.command in ("demo", "run"):
+        from .xla_flags import use_fast_cpu_compile
+        use_fast_cpu_compile()      # acts where nothing has started JAX's backend yet (a fresh process)
     try:
         if args.command == "demo":
             if args.n < 8:

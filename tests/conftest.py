@@ -4,6 +4,9 @@ import pathlib
 import jax
 import pytest
 
+from stonejax.xla_flags import use_fast_cpu_compile
+
+use_fast_cpu_compile()          # before any array: the tests' programs compile a third faster on the CPU
 jax.config.update("jax_enable_x64", True)
 
 SHARED = pathlib.Path(__file__).resolve().parents[1].parent / "shared"
