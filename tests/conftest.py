@@ -6,7 +6,7 @@ import pytest
 
 from stonejax.xla_flags import use_fast_cpu_compile
 
-use_fast_cpu_compile()          # before any array: the tests' programs compile a third faster on the CPU
+use_fast_cpu_compile()          # before any array: the many small programs of the tests compile faster on the CPU
 jax.config.update("jax_enable_x64", True)
 
 SHARED = pathlib.Path(__file__).resolve().parents[1].parent / "shared"
