@@ -27,9 +27,10 @@ _NAME = FAST_CPU_COMPILE.split("=")[0]
 OPT_OUT = "STONEJAX_XLA_DEFAULT"        # set to 1 to keep XLA's own default emitters
 
 
-def xla_accepts(flags: str, timeout: float = 120.0) -> bool:
-    """Whether a Python process with ``XLA_FLAGS=flags`` starts JAX's CPU backend."""
-    env = dict(os.environ, XLA_FLAGS=flags, JAX_PLATFORMS="cpu")
+def xla_accepts(flags: str, environ=None, timeout: float = 120.0) -> bool:
+    """Whether a Python process with ``XLA_FLAGS=flags`` (and otherwise ``environ``, default
+    ``os.environ``) starts JAX's CPU backend."""
+    env = dict(os.environ if environ is None else environ, XLA_FLAGS=flags, JAX_PLATFORMS="cpu")
     try:
         done = subprocess.run([sys.executable, "-c", "import jax; jax.devices()"], env=env,
                               capture_output=True, timeout=timeout)
@@ -50,7 +51,7 @@ def use_fast_cpu_compile(environ=None) -> bool:
     if environ.get(OPT_OUT) == "1":
         return False
     joined = f"{flags} {FAST_CPU_COMPILE}".strip()
-    if not xla_accepts(joined):
+    if not xla_accepts(joined, environ):
         return False
     environ["XLA_FLAGS"] = joined
     return True

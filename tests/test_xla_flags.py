@@ -2,7 +2,7 @@
 from stonejax.xla_flags import FAST_CPU_COMPILE, OPT_OUT, use_fast_cpu_compile, xla_accepts
 
 
-def test_an_unknown_flag_is_refused_in_the_child_and_never_reaches_the_caller():
+def test_a_child_process_accepts_known_flags_and_refuses_an_unknown_one():
     assert not xla_accepts("--xla_no_such_flag_in_any_release=1")
     assert xla_accepts("")
 
