@@ -10,6 +10,8 @@ torque of the last step, and for the balanced force (``coupling``) the force and
 """
 from __future__ import annotations
 
+import functools
+
 import equinox as eqx
 import jax
 import jax.numpy as jnp
@@ -52,6 +54,14 @@ def _fraction_field(name, value, config, dtype, enabled, flag):
     return a
 
 
+@functools.partial(jax.jit, static_argnums=0)
+def _stone_solid(config, body, clumps, dx, bed):
+    """The solid fraction of the stones and the bed, one program (not some hundred operations run
+    one by one)."""
+    from .coupling import solid_fraction
+    return solid_fraction(config, config.coupling, body, clumps, dx, bed)[0]
+
+
 def init_state(config, params, velocity=None, pressure=None, solid=None, liquid=None, stones=None) -> State:
     """Initial State.
 
@@ -85,14 +95,13 @@ def init_state(config, params, velocity=None, pressure=None, solid=None, liquid=
         if stones is None or solid is not None:
             raise ValueError("stones: Config.stones needs the stones' DEMState (stones=...), and the solid "
                              "fraction then comes from them (solid=None)")
-        from .coupling import check_stones_in_domain, solid_fraction
+        from .coupling import check_stones_in_domain
         check_stones_in_domain(config, params, stones)
         if stones.nbr.wall_xi.shape[-1] != len(config.stones.walls):
             # built for a DEM config without the fluid's walls: rebuild (and check) with them
             from .stones.dem import init_state as dem_init
             stones = dem_init(config.stones, params.stones, stones.body)
-        solid = solid_fraction(config, config.coupling, stones.body, params.stones.clumps, params.dx,
-                               params.bed_fraction)[0]
+        solid = _stone_solid(config, stones.body, params.stones.clumps, params.dx, params.bed_fraction)
         fluid_force = (jnp.zeros_like(stones.body.x), jnp.zeros_like(stones.body.x))
         if config.coupling.force == "balanced":
             force_return = (jnp.zeros_like(stones.body.x), jnp.zeros_like(stones.body.x))
