@@ -16,7 +16,7 @@ dtype and XLA flags, a fed channel included (the feed's host record is stored in
 of another scene (or other overrides) is refused. A neighbour-list overflow enlarges the
 DEM's lists and a CFL or viscous error cuts dt (``MAX_DT_CUTS``, ``DT_CUT``, ``MIN_DT``),
 each rerunning the chunk from its start; ``run.json`` and every snapshot record both.
-On the CPU, ``run`` and ``demo`` first ask XLA for its faster-compiling CPU code generator
+On the CPU, ``run`` and ``demo``, once their input is checked, ask XLA for its faster-compiling CPU code generator
 where the installed XLA has it (``stonejax.xla_flags``).
 Bad input (an unknown key, a value of the wrong type or out of range, an output path that is
 a file) is refused with one line naming it, before anything is computed or written.
@@ -29,6 +29,8 @@ import math
 import pathlib
 import sys
 import time
+
+from .xla_flags import use_fast_cpu_compile
 
 TRAJECTORY = "trajectory.csv"
 STATS = "stats"          # the statistics folder of a cloud run: one HDF5 part per snapshot interval
@@ -283,6 +285,7 @@ def run_scene(scene, out, *, overrides=(), steps=None, t_end=None, every=None, r
     if out.exists() and not out.is_dir():
         raise ValueError(f"--out {out}: exists and is not a folder")
     spec = files.read(scene, overrides)                         # every check before any compute
+    use_fast_cpu_compile()
     dtype = jnp.float32 if float32 else jnp.float64
     load = tuple(overrides)
     if spec.get("run", {}).get("spin_up", 0) > 0:
@@ -489,13 +492,11 @@ def main(argv=None):
     plot = sub.add_parser("plot", help="trajectory.png from the output folder of `stonejax run`")
     plot.add_argument("folder")
     args = parser.parse_args(argv)
-    if args.command in ("demo", "run"):
-        from .xla_flags import use_fast_cpu_compile
-        use_fast_cpu_compile()      # acts where nothing has started JAX's backend yet (a fresh process)
     try:
         if args.command == "demo":
             if args.n < 8:
                 parser.error(f"--n {args.n}: must be >= 8")
+            use_fast_cpu_compile()
             if args.which == "cavity":
                 from .demo import run_demo
                 run_demo(args.out, n=args.n)

@@ -56,8 +56,8 @@ def _fraction_field(name, value, config, dtype, enabled, flag):
 
 @functools.partial(jax.jit, static_argnums=0)
 def _stone_solid(config, body, clumps, dx, bed):
-    """The solid fraction of the stones and the bed, one program (not some hundred operations run
-    one by one)."""
+    """The solid fraction of the stones and the bed as one program (run op by op, it compiled
+    about 75 small ones)."""
     from .coupling import solid_fraction
     return solid_fraction(config, config.coupling, body, clumps, dx, bed)[0]
 
