@@ -336,6 +336,24 @@ def test_overlapping_stones_at_start_are_refused():
         dem.init_state(cfg, p, body)
 
 
+@pytest.mark.parametrize("gap", [0.01, 1e-7 * R, -0.5e-9 * R])
+def test_initial_force_is_the_contact_force(gap):
+    """init_state skips the force program where nothing touches: its force and torque equal
+    those of dem.stone_forces at the start, exactly zero for stones apart and the springs'
+    force within the round-off overlap the start allows."""
+    clumps = _spheres(2)
+    wall = dem.Wall(normal=(0.0, 0.0, 1.0), offset=-R - max(gap, 0.0))
+    cfg = dem.DEMConfig(n_stones=2, capacity=1, lo=(-1, -1, -1), hi=(1, 1, 1), cell=0.12, skin=0.02, max_neighbors=2,
+                        walls=(wall,))
+    p = dem.DEMParams(contact=ct.contact_params(), clumps=clumps, gravity=jnp.zeros(3))
+    body = rigid.init_body(np.array([[0.0, 0, 0], [2 * R + gap, 0, 0]]), v=np.array([[0.5, 0, 0], [-0.5, 0, 0]]))
+    st = dem.init_state(cfg, p, body)
+    f, t, _ = dem._stone_forces_jit(cfg, p, body, st.nbr, 0.0)
+    np.testing.assert_array_equal(np.asarray(st.force), np.asarray(f))
+    np.testing.assert_array_equal(np.asarray(st.torque), np.asarray(t))
+    assert (np.abs(np.asarray(f)).max() == 0.0) == (gap > 0)
+
+
 def test_jit_equals_eager_and_vmap_over_h_equals_loop():
     cfg, p, st, dt = _pair("linear", 1.0)
     adv = dem.make_dem_step(cfg)

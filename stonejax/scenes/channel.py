@@ -221,7 +221,6 @@ def channel_reach(*, length: float = 2.0, width: float = 0.3, dx: float = 0.02, 
     dp = dem.DEMParams(contact=ct.contact_params(E=E, h=h, mu=mu, dtype=dtype), clumps=clumps,
                        gravity=jnp.asarray(g, dtype), bed=table)
     body = rigid.init_body(x0, q=q0, dtype=dtype)
-    dcfg = dem.fit_config(dcfg, dp, body)
     side = ("free_slip", "free_slip")
     along = ("inflow", "outflow") if open_ends else ("periodic", "periodic")
     up = "free_slip" if top == "lid" else "outflow"
@@ -233,6 +232,9 @@ def channel_reach(*, length: float = 2.0, width: float = 0.3, dx: float = 0.02, 
     # then returns the unmasked clumps fourth)
     dp_all = dp if stones is None or len(placed) < 4 else dataclasses.replace(dp, clumps=placed[3])
     cfg = dataclasses.replace(cfg, stones=dataclasses.replace(cfg.stones, n_sub=dem.substeps_for(cfg.stones, dp_all, dt)))
+    # the list capacities fitted on the final DEM config (the fluid's walls, n_sub): the
+    # start's lists below then reuse the fitting's compiled program
+    cfg = dataclasses.replace(cfg, stones=dem.fit_config(cfg.stones, dp, body))
     zc = (np.arange(nz) + 0.5) * dx
     surface = bed_base + depth
     wet = np.clip((surface - (zc - dx / 2)) / dx, 0.0, 1.0)

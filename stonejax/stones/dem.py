@@ -429,18 +429,28 @@ def init_state(config: DEMConfig, params: DEMParams, body: Body, *, check_overla
         raise ValueError(f"neighbour capacity too small at the start (DEMConfig.max_neighbors = "
                          f"{config.max_neighbors}, cell_capacity = {config.cell_capacity}, bed_neighbors = "
                          f"{config.bed_neighbors}); raise them, or size them with dem.fit_config")
+    touching = True
     if check_overlap:
-        if tolerance is None:
-            tolerance = 1e-9 * float(jnp.min(jnp.where(params.clumps.mask, params.clumps.radii, jnp.inf)))
-        _check_overlaps(config, params, body, nbr, tolerance)
-    f, t, _ = _stone_forces_jit(config, params, body, nbr, 0.0)  # springs stay at rest
+        r_min = float(jnp.min(jnp.where(params.clumps.mask, params.clumps.radii, jnp.inf)))
+        tolerance = 1e-9 * r_min if tolerance is None else tolerance
+        # no sphere within 1e-5 r_min of another, the bed or a wall (far above the round-off
+        # of the overlap in float32): every contact force is exactly zero, and the force
+        # program need not be compiled for the scene
+        touching = _check_overlaps(config, params, body, nbr, tolerance) > -1e-5 * r_min
+    if touching:
+        f, t, _ = _stone_forces_jit(config, params, body, nbr, 0.0)  # springs stay at rest
+    else:
+        f = t = jnp.zeros_like(body.x)
     dtype = body.x.dtype
     return DEMState(body=body, force=f, torque=t, nbr=nbr, t=jnp.zeros((), dtype), step=jnp.zeros((), jnp.int32),
                     errors=jnp.zeros((), jnp.int32), error_step=jnp.int32(-1),
                     dt_crit=critical_time_step(config, params))
 
 
-def _check_overlaps(config, params, body, nbr, tolerance):
+def _check_overlaps(config, params, body, nbr, tolerance) -> float:
+    """Refuse overlaps above ``tolerance`` [m]; return the largest overlap of the listed
+    contacts [m] (negative: the smallest gap; -inf when nothing is listed)."""
+    largest = -np.inf
     sp = spheres_of(body, params.clumps)
     x, r, stone, valid = (np.asarray(a) for a in (sp.x, sp.r, sp.stone, sp.valid))
     s = config.capacity
@@ -449,6 +459,7 @@ def _check_overlaps(config, params, body, nbr, tolerance):
         i, k = np.nonzero(idx < x.shape[0])
         j = idx[i, k]
         ov = r[i] + r[j] - np.linalg.norm(_folded(x[j] - x[i], config.grid.period), axis=1)
+        largest = max(largest, ov.max(initial=-np.inf))
         if ov.size and ov.max() > tolerance:
             a = int(np.argmax(ov))
             raise ValueError(f"stones {stone[i[a]]} and {stone[j[a]]} overlap at the start by {ov[a]:.4g} m "
@@ -459,16 +470,19 @@ def _check_overlaps(config, params, body, nbr, tolerance):
         j = bidx[i, k]
         bc, br = np.asarray(params.bed.centres), np.asarray(params.bed.radii)
         ov = r[i] + br[j] - np.linalg.norm(_folded(bc[j] - x[i], config.grid.period), axis=1)
+        largest = max(largest, ov.max(initial=-np.inf))
         if ov.size and ov.max() > tolerance:
             a = int(np.argmax(ov))
             raise ValueError(f"stone {stone[i[a]]} overlaps bed sphere {j[a]} at the start by {ov[a]:.4g} m; "
                              f"raise it above the bed")
     for w_id, w in enumerate(config.walls):
         ov = np.where(valid, r - (x @ np.asarray(w.normal) - w.offset), -np.inf)
+        largest = max(largest, ov.max())
         if ov.max() > tolerance:
             a = int(np.argmax(ov))
             raise ValueError(f"stone {stone[a]} overlaps wall {w_id} (normal {w.normal}, offset {w.offset}) at the "
                              f"start by {ov[a]:.4g} m; move it inside the domain")
+    return float(largest)
 
 
 def _folded(d, period):

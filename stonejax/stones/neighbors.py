@@ -39,6 +39,7 @@ or the stencil would visit one cell twice.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import itertools
 import math
 
@@ -203,17 +204,23 @@ class BedTable(eqx.Module):
     table: jax.Array    # (n_cells + 1, capacity) int32, sentinel M
 
 
+@functools.partial(jax.jit, static_argnums=0)
+def _cell_counts(grid: CellGrid, x):
+    return jnp.bincount(_flat(grid, cell_ids(grid, x)), length=grid.n_cells)
+
+
+_cell_table_jit = jax.jit(cell_table, static_argnums=(0, 3))
+
+
 def bed_table(grid: CellGrid, centres, radii, capacity: int | None = None) -> BedTable:
     """Set up the bed's cell table once (host). ``capacity`` defaults to the fullest cell."""
     centres = jnp.asarray(centres)
     radii = jnp.asarray(radii, centres.dtype)
     if centres.ndim != 2 or centres.shape[1] != 3 or radii.shape != centres.shape[:1]:
         raise ValueError(f"bed centres {centres.shape}, radii {radii.shape}: must be (M, 3) and (M,)")
-    valid = jnp.ones(radii.shape, bool)
     if capacity is None:
-        cid = np.asarray(_flat(grid, cell_ids(grid, centres)))
-        capacity = int(np.bincount(cid, minlength=1).max())
-    table, overflow = cell_table(grid, centres, valid, capacity)
+        capacity = int(jnp.max(_cell_counts(grid, centres)))
+    table, overflow = _cell_table_jit(grid, centres, jnp.ones(radii.shape, bool), capacity)
     if bool(overflow):
         raise ValueError(f"bed cell capacity = {capacity}: a cell holds more bed spheres; raise it")
     return BedTable(centres=centres, radii=radii, table=table)

@@ -294,7 +294,7 @@ def rigid_properties(shape: Shape, *, rho_s=RHO_S, n: int = DEFAULT_SUBCELLS) ->
     """``clump_properties`` of one ``Shape`` (computed once per shape; jitted per n)."""
     n = _check_subcells(n)
     _check_density(rho_s)
-    c, r, m = _padded(shape, -(-shape.n_spheres // 8) * 8)  # capacities in steps of 8: fewer compiles
+    c, r, m = _padded(shape, -(-shape.n_spheres // 16) * 16)  # capacities in steps of 16: one program for the library
     return _properties_jit(c, r, m, jnp.asarray(rho_s, c.dtype), n)
 
 
