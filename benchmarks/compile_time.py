@@ -88,7 +88,7 @@ def main():
         return
     results = {}
     for name, flags in (("default", ""), ("older_generator", FLAG)):
-        env = dict(os.environ, XLA_FLAGS=flags, STONEJAX_XLA_DEFAULT="1")
+        env = dict(os.environ, XLA_FLAGS=flags, STONEJAX_XLA_DEFAULT="1", JAX_ENABLE_COMPILATION_CACHE="false")  # compiles, not cache reads
         done = subprocess.run([sys.executable, __file__, "--child", "--steps", str(args.steps)], env=env,
                               capture_output=True, text=True)
         if done.returncode != 0:

@@ -30,7 +30,7 @@ import pathlib
 import sys
 import time
 
-from .xla_flags import use_fast_cpu_compile
+from .xla_flags import use_compilation_cache, use_fast_cpu_compile
 
 TRAJECTORY = "trajectory.csv"
 STATS = "stats"          # the statistics folder of a cloud run: one HDF5 part per snapshot interval
@@ -286,6 +286,7 @@ def run_scene(scene, out, *, overrides=(), steps=None, t_end=None, every=None, r
         raise ValueError(f"--out {out}: exists and is not a folder")
     spec = files.read(scene, overrides)                         # every check before any compute
     use_fast_cpu_compile()
+    use_compilation_cache()
     dtype = jnp.float32 if float32 else jnp.float64
     load = tuple(overrides)
     if spec.get("run", {}).get("spin_up", 0) > 0:
@@ -497,6 +498,7 @@ def main(argv=None):
             if args.n < 8:
                 parser.error(f"--n {args.n}: must be >= 8")
             use_fast_cpu_compile()
+            use_compilation_cache()
             if args.which == "cavity":
                 from .demo import run_demo
                 run_demo(args.out, n=args.n)

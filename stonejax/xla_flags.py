@@ -15,16 +15,29 @@ is tried in a child process first and added only where that child starts.
 The flag only acts where it is in ``XLA_FLAGS`` before JAX starts its backend (the first
 array or compile of the process); set afterwards it still reaches child processes (notebook
 kernels, subprocesses). It concerns the CPU compiler alone: programs for a GPU are unchanged.
+
+``use_compilation_cache`` turns on JAX's persistent compilation cache: each compiled program
+is stored on disk and the next process that needs the same program (the same scene's grid,
+dtype, flags and JAX version; parameter values are arguments, not part of it) loads it instead
+of compiling it. The cache is per user, one folder per CPU (its feature flags): XLA's CPU code
+is built for the host's instruction set. A program read from it is the program that was
+compiled, so results are bitwise those of a fresh compile. JAX trusts what it reads there:
+the folder is created private to the user.
 """
 from __future__ import annotations
 
+import hashlib
 import os
+import pathlib
+import platform
 import subprocess
 import sys
 
 FAST_CPU_COMPILE = "--xla_cpu_use_fusion_emitters=false"
 _NAME = FAST_CPU_COMPILE.split("=")[0]
 OPT_OUT = "STONEJAX_XLA_DEFAULT"        # set to 1 to keep XLA's own default emitters
+CACHE = "STONEJAX_CACHE_DIR"            # the compilation cache's folder; empty or "off": no cache
+CACHE_MAX_BYTES = 2 << 30               # above this the oldest entries are removed, down to 3/4 of it
 
 
 def xla_accepts(flags: str, environ=None, timeout: float = 120.0) -> bool:
@@ -55,3 +68,87 @@ def use_fast_cpu_compile(environ=None) -> bool:
         return False
     environ["XLA_FLAGS"] = joined
     return True
+
+
+def _cpu_tag() -> str:
+    """A short hash of the host CPU's model and feature flags (Linux: /proc/cpuinfo)."""
+    text = f"{platform.machine()} {platform.processor()}"
+    try:
+        lines = pathlib.Path("/proc/cpuinfo").read_text().splitlines()
+        text += "".join(sorted({ln for ln in lines if ln.startswith(("model name", "flags", "Features"))}))
+    except OSError:
+        pass
+    return hashlib.sha256(text.encode()).hexdigest()[:12]
+
+
+def cache_dir(environ=None) -> pathlib.Path | None:
+    """The compilation cache's folder for this CPU: ``STONEJAX_CACHE_DIR`` (None where it is
+    empty or "off"), else ``$XDG_CACHE_HOME/stonejax/jax`` (``~/.cache`` without it), each
+    with a sub-folder ``cpu-<hash>``."""
+    environ = os.environ if environ is None else environ
+    root = environ.get(CACHE)
+    if root is not None and root.strip().lower() in ("", "off"):
+        return None
+    if root is None:
+        base = environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
+        root = os.path.join(base, "stonejax", "jax")
+    return pathlib.Path(root) / f"cpu-{_cpu_tag()}"
+
+
+def trim_cache(path, max_bytes: int = CACHE_MAX_BYTES) -> int:
+    """Remove the oldest files of the cache folder ``path`` (by modification time) while it
+    holds more than ``max_bytes``, down to 3/4 of it. Returns the bytes removed."""
+    files = []
+    for f in pathlib.Path(path).iterdir():
+        try:
+            st = f.stat()
+        except OSError:
+            continue
+        if f.is_file():
+            files.append((st.st_mtime, st.st_size, f))
+    total = sum(size for _, size, _ in files)
+    removed = 0
+    if total <= max_bytes:
+        return 0
+    for _, size, f in sorted(files, key=lambda e: e[0]):
+        if total - removed <= 0.75 * max_bytes:
+            break
+        try:
+            f.unlink()
+            removed += size
+        except OSError:
+            pass
+    return removed
+
+
+def use_compilation_cache(environ=None) -> pathlib.Path | None:
+    """Turn on JAX's persistent compilation cache in ``cache_dir(environ)`` for this process
+    and its children (``environ``, default ``os.environ``: ``JAX_COMPILATION_CACHE_DIR`` and
+    every program cached, however short its compile); where JAX is already imported its
+    config is set too, which acts where nothing has been compiled yet. Leaves a cache the
+    user set (``JAX_COMPILATION_CACHE_DIR``) as it is, and turns none on where
+    ``STONEJAX_CACHE_DIR`` is empty or "off" or the folder cannot be made. Trims the folder
+    to ``CACHE_MAX_BYTES``. Returns the folder in use (None: none)."""
+    environ = os.environ if environ is None else environ
+    if environ.get("JAX_COMPILATION_CACHE_DIR"):
+        return pathlib.Path(environ["JAX_COMPILATION_CACHE_DIR"])
+    path = cache_dir(environ)
+    if path is None:
+        return None
+    try:
+        path.mkdir(mode=0o700, parents=True, exist_ok=True)
+        if not os.access(path, os.W_OK | os.X_OK):
+            return None
+        trim_cache(path)
+    except OSError:
+        return None
+    settings = {"JAX_COMPILATION_CACHE_DIR": str(path), "JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS": "0",
+                "JAX_PERSISTENT_CACHE_MIN_ENTRY_SIZE_BYTES": "-1"}
+    environ.update(settings)
+    if environ is os.environ and "jax" in sys.modules:
+        import jax
+
+        jax.config.update("jax_compilation_cache_dir", str(path))
+        jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
+        jax.config.update("jax_persistent_cache_min_entry_size_bytes", -1)
+    return path
