@@ -17,7 +17,8 @@ of another scene (or other overrides) is refused. A neighbour-list overflow enla
 DEM's lists and a CFL or viscous error cuts dt (``MAX_DT_CUTS``, ``DT_CUT``, ``MIN_DT``),
 each rerunning the chunk from its start; ``run.json`` and every snapshot record both.
 On the CPU, ``run`` and ``demo``, once their input is checked, ask XLA for its faster-compiling CPU code generator
-where the installed XLA has it (``stonejax.xla_flags``).
+where the installed XLA has it, and keep what they compile in JAX's persistent compilation
+cache for the next run (``stonejax.xla_flags``).
 Bad input (an unknown key, a value of the wrong type or out of range, an output path that is
 a file) is refused with one line naming it, before anything is computed or written.
 """
