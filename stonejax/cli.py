@@ -290,13 +290,22 @@ def run_scene(scene, out, *, overrides=(), steps=None, t_end=None, every=None, r
     use_compilation_cache()
     dtype = jnp.float32 if float32 else jnp.float64
     load = tuple(overrides)
-    if spec.get("run", {}).get("spin_up", 0) > 0:
+    spin = spec.get("run", {}).get("spin_up", 0)
+    bars = []
+
+    def spin_progress(done, total, t):           # the spin-up's own progress line
+        if not bars:
+            bars.append(_Progress(total, spin))
+        bars[0](done, t)
+
+    if spin > 0:
         if restart is None:
-            print(f"stonejax: the water runs {spec['run']['spin_up']:g} s alone (run.spin_up) before the stones "
+            print(f"stonejax: the water runs {spin:g} s alone (run.spin_up) before the stones "
                   f"are released", file=sys.stderr)
         else:                                    # the snapshot holds the state: no spin-up to redo
             load += ("run.spin_up=0",)
-    cfg, params, state, run = files.load(scene, dtype=dtype, overrides=load)
+    cfg, params, state, run = files.load(scene, dtype=dtype, overrides=load,
+                                         progress=spin_progress if progress else None)
     dt = float(params.dt)
     if steps is not None and t_end is not None:
         raise ValueError("give --steps or --t-end, not both")

@@ -8,6 +8,7 @@ import pytest
 
 from stonejax import stats
 from stonejax.fluid.les import KARMAN
+from stonejax.scenes import channel
 from stonejax.scenes.channel import channel_reach, log_law_depth, manning_depth, spin_up
 
 
@@ -80,10 +81,11 @@ def test_the_log_bed_law_lays_a_flat_bed_at_the_spheres_level_under_the_law():
         channel_reach(length=0.4, bed_roughness=0.05)
 
 
-def test_reach_takes_a_given_depth_and_spins_up_its_water_without_the_stones():
+def test_reach_takes_a_given_depth_and_spins_up_its_water_without_the_stones(monkeypatch):
     """``depth`` replaces the Manning depth (the start still carries q); ``spin_up`` runs the
     water with the stones masked out, so where they stand leaves no trace in it, and puts the
-    stones back where they started."""
+    stones back where they started; its chunks report progress and end bitwise where one
+    chunk does."""
     r = channel_reach(length=0.4, width=0.2, dx=0.04, depth=0.15, release_x=0.1)
     dx = float(r.params.dx)
     f = np.asarray(r.state.f)
@@ -98,6 +100,12 @@ def test_reach_takes_a_given_depth_and_spins_up_its_water_without_the_stones():
     assert float(np.max(np.abs(np.asarray(a.state.u[0]) - np.asarray(r.state.u[0])))) > 1e-3
     np.testing.assert_array_equal(np.asarray(a.state.stones.body.x), np.asarray(r.state.stones.body.x))
     np.testing.assert_array_equal(np.asarray(a.state.a), np.asarray(r.state.a))
+    calls = []
+    monkeypatch.setattr(channel, "SPIN_CHUNK", 4)
+    chunked = spin_up(r, 6 * r.dt, progress=lambda *c: calls.append(c))
+    assert [c[:2] for c in calls] == [(0, 6), (4, 6), (6, 6)] and calls[-1][2] == pytest.approx(6 * r.dt, rel=1e-12)
+    for c in range(3):
+        np.testing.assert_array_equal(np.asarray(chunked.state.u[c]), np.asarray(a.state.u[c]))
     with pytest.raises(ValueError, match=r"channel_reach: depth = -0.1: must be None \(the Manning depth\)"):
         channel_reach(length=0.4, depth=-0.1)
     with pytest.raises(ValueError, match=r"spin_up: seconds = 0: must be a number > 0"):

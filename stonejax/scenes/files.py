@@ -219,9 +219,10 @@ def read(name_or_path, overrides=()) -> dict:
     return out
 
 
-def load(name_or_path, dtype=None, overrides=()):
+def load(name_or_path, dtype=None, overrides=(), progress=None):
     """(config, params, state, run) of a scene: ``run`` holds dt [s] and steps.
-    ``overrides``: "table.key=value" items applied before the checks (``read``)."""
+    ``overrides``: "table.key=value" items applied before the checks (``read``).
+    ``progress``: a cloud scene's spin-up reports to it (``channel.spin_up``)."""
     from .. import coupling
     from ..config import Config
     from ..params import make_params
@@ -235,7 +236,7 @@ def load(name_or_path, dtype=None, overrides=()):
         return fed_from_spec(s, dtype)
     if "cloud" in s:
         from .channel import cloud_from_spec
-        return cloud_from_spec(s, dtype)
+        return cloud_from_spec(s, dtype, progress)
     if "channel" in s:
         from .channel import from_spec
         return from_spec(s, dtype)
