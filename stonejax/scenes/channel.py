@@ -292,8 +292,7 @@ def spin_up(reach: Reach, seconds: float, *, progress=None) -> Reach:
     The clock restarts at the release (the state's t and step are the start's), so that a
     scene's times count from it. ``progress(steps_done, steps_total, t)``, if given, is called
     on the host before the first step and after every ``SPIN_CHUNK`` steps (t [s] the water's
-    time). Raises ValueError,
-    naming the error bits, if the water's run sets any."""
+    time). Raises ValueError, naming the error bits, if the water's run sets any."""
     from ..errors import SimulationError
     from ..rollout import rollout
     from ..step import make_step

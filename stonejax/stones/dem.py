@@ -440,7 +440,7 @@ def init_state(config: DEMConfig, params: DEMParams, body: Body, *, check_overla
     if touching:
         f, t, _ = _stone_forces_jit(config, params, body, nbr, 0.0)  # springs stay at rest
     else:
-        f = t = jnp.zeros_like(body.x)
+        f, t = jnp.zeros_like(body.x), jnp.zeros_like(body.x)
     dtype = body.x.dtype
     return DEMState(body=body, force=f, torque=t, nbr=nbr, t=jnp.zeros((), dtype), step=jnp.zeros((), jnp.int32),
                     errors=jnp.zeros((), jnp.int32), error_step=jnp.int32(-1),
