@@ -38,6 +38,7 @@ _NAME = FAST_CPU_COMPILE.split("=")[0]
 OPT_OUT = "STONEJAX_XLA_DEFAULT"        # set to 1 to keep XLA's own default emitters
 CACHE = "STONEJAX_CACHE_DIR"            # the compilation cache's folder; empty or "off": no cache
 CACHE_MAX_BYTES = 2 << 30               # above this the oldest entries are removed, down to 3/4 of it
+CACHE_MIN_COMPILE_SECS = 0.0            # programs that compiled in less are not stored
 
 
 def xla_accepts(flags: str, environ=None, timeout: float = 120.0) -> bool:
@@ -142,13 +143,15 @@ def use_compilation_cache(environ=None) -> pathlib.Path | None:
         trim_cache(path)
     except OSError:
         return None
-    settings = {"JAX_COMPILATION_CACHE_DIR": str(path), "JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS": "0",
-                "JAX_PERSISTENT_CACHE_MIN_ENTRY_SIZE_BYTES": "-1"}
-    environ.update(settings)
+    environ["JAX_COMPILATION_CACHE_DIR"] = str(path)
+    environ.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", str(CACHE_MIN_COMPILE_SECS))
+    environ.setdefault("JAX_PERSISTENT_CACHE_MIN_ENTRY_SIZE_BYTES", "-1")
     if environ is os.environ and "jax" in sys.modules:
         import jax
 
         jax.config.update("jax_compilation_cache_dir", str(path))
-        jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
-        jax.config.update("jax_persistent_cache_min_entry_size_bytes", -1)
+        jax.config.update("jax_persistent_cache_min_compile_time_secs",
+                          float(environ["JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS"]))
+        jax.config.update("jax_persistent_cache_min_entry_size_bytes",
+                          int(environ["JAX_PERSISTENT_CACHE_MIN_ENTRY_SIZE_BYTES"]))
     return path

@@ -6,8 +6,8 @@ import stat
 import subprocess
 import sys
 
-from stonejax.xla_flags import (CACHE, FAST_CPU_COMPILE, OPT_OUT, cache_dir, trim_cache, use_compilation_cache,
-                                use_fast_cpu_compile, xla_accepts)
+from stonejax.xla_flags import (CACHE, CACHE_MIN_COMPILE_SECS, FAST_CPU_COMPILE, OPT_OUT, cache_dir, trim_cache,
+                                use_compilation_cache, use_fast_cpu_compile, xla_accepts)
 
 
 def test_a_child_process_accepts_known_flags_and_refuses_an_unknown_one():
@@ -36,7 +36,10 @@ def test_the_cache_folder_is_per_cpu_private_and_a_user_choice_is_kept(tmp_path)
     path = use_compilation_cache(env)
     assert path == tmp_path / "c" / default.name and path.is_dir()
     assert stat.S_IMODE(path.stat().st_mode) == 0o700
-    assert env["JAX_COMPILATION_CACHE_DIR"] == str(path) and env["JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS"] == "0"
+    assert env["JAX_COMPILATION_CACHE_DIR"] == str(path)
+    assert float(env["JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS"]) == CACHE_MIN_COMPILE_SECS
+    own = {CACHE: str(tmp_path / "c"), "JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS": "2"}
+    assert use_compilation_cache(own) == path and own["JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS"] == "2"
     mine = {"JAX_COMPILATION_CACHE_DIR": str(tmp_path / "mine")}
     assert use_compilation_cache(mine) == tmp_path / "mine" and mine == {"JAX_COMPILATION_CACHE_DIR": str(tmp_path / "mine")}
     off = {CACHE: "off"}
