@@ -124,8 +124,9 @@ def trim_cache(path, max_bytes: int = CACHE_MAX_BYTES) -> int:
 
 def use_compilation_cache(environ=None) -> pathlib.Path | None:
     """Turn on JAX's persistent compilation cache in ``cache_dir(environ)`` for this process
-    and its children (``environ``, default ``os.environ``: ``JAX_COMPILATION_CACHE_DIR`` and
-    every program cached, however short its compile); where JAX is already imported its
+    and its children (``environ``, default ``os.environ``: ``JAX_COMPILATION_CACHE_DIR``, and
+    the programs that compiled in ``CACHE_MIN_COMPILE_SECS`` or more stored, unless the user's
+    ``JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS`` says otherwise); where JAX is already imported its
     config is set too, which acts where nothing has been compiled yet. Leaves a cache the
     user set (``JAX_COMPILATION_CACHE_DIR``) as it is, and turns none on where
     ``STONEJAX_CACHE_DIR`` is empty or "off" or the folder cannot be made. Trims the folder
