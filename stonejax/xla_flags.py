@@ -22,7 +22,9 @@ dtype, flags and JAX version; parameter values are arguments, not part of it) lo
 of compiling it. The cache is per user, one folder per CPU (its feature flags): XLA's CPU code
 is built for the host's instruction set. A program read from it is the program that was
 compiled, so results are bitwise those of a fresh compile. JAX trusts what it reads there:
-the folder is created private to the user.
+the folder is created private to the user. Filling an empty cache slows the compiles that
+fill it (the demo 55 s against 51-53 s; the default test run 1261 s against 981 s, so the
+tests do not use it); a filled one spares most of them (the demo 18 s against 24-25 s).
 """
 from __future__ import annotations
 

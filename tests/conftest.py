@@ -4,10 +4,9 @@ import pathlib
 import jax
 import pytest
 
-from stonejax.xla_flags import use_compilation_cache, use_fast_cpu_compile
+from stonejax.xla_flags import use_fast_cpu_compile
 
 use_fast_cpu_compile()          # before any array: the many small programs of the tests compile faster on the CPU
-use_compilation_cache()         # and the workers, notebook kernels and command-line runs share what they compile
 jax.config.update("jax_enable_x64", True)
 
 SHARED = pathlib.Path(__file__).resolve().parents[1].parent / "shared"
