@@ -139,6 +139,7 @@ def test_lateral_spread_and_the_moving_viewer():
     assert np.allclose(rel[..., 0], 0.0) and np.array_equal(rel[..., 1:], x[..., 1:])
 
 
+@pytest.mark.slow              # two 3 m channels of 150 steps: 40-90 s
 def test_open_top_lets_the_air_in_where_a_lid_drives_a_return_jet():
     """Water entering at x = 0 drags the air over it downstream. Under a lid the air must come
     back upstream over the water: a jet against the flow. An open top (the atmosphere) lets

@@ -102,6 +102,7 @@ def test_level_shapes_keep_coarse_cells_within_aspect_two():
     assert level_shapes((8, 8, 8), levels=5) == [(8, 8, 8), (4, 4, 4), (2, 2, 2)]
 
 
+@pytest.mark.slow              # three channels up to 475 cells long: 30-60 s
 def test_multigrid_iterations_do_not_grow_with_an_odd_channel_length():
     """A water layer under air (density ratio 830) in channels of 120 to 475 cells, 10 x 10
     across: the iterations to 1e-8 stay within 2 of each other (10, 11, 11). Coarsening only
