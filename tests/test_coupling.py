@@ -11,6 +11,7 @@ import pytest
 
 import stonejax as sj
 from stonejax import coupling
+from stonejax.rollout import _chunk
 from stonejax.state import init_state
 from stonejax.step import make_step
 from stonejax.stones import contact as ct
@@ -36,14 +37,14 @@ def _scene(shape, x, *, n=24, dx=0.005, rho_s=2650.0, move=False, subcells=4, dt
 
 
 def _run(cfg, params, st, n_steps):
-    step = make_step(cfg)
-    return jax.jit(lambda s: jax.lax.scan(lambda c, _: (step(c, params), None), s, None, length=n_steps)[0])(st)
+    # the step count and the parameters are arguments: the runs of one Config share a program
+    return _chunk(make_step(cfg), st, params, n_steps)
 
 
 SPHERE = shapes.from_spheres([((0.0, 0.0, 0.0), 0.02)])
 
 
-@pytest.mark.parametrize("name", ["sphere", "clump"])
+@pytest.mark.parametrize("name", ["sphere", pytest.param("clump", marks=pytest.mark.slow)])
 def test_archimedes_for_a_held_stone(name):
     """Still water around a stone held fixed: F_z = rho_w g V within 1 %, no horizontal force."""
     shape = SPHERE if name == "sphere" else shapes.library(0.04)["compact"]

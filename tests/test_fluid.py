@@ -1,6 +1,7 @@
 """Momentum equation (2) and Smagorinsky model (3) against analytic solutions."""
 import dataclasses
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
@@ -106,7 +107,7 @@ def test_les_stress_divergence_in_a_sheared_layer():
         cfg = sj.Config((4, n, 4), boundaries=(scenes.PERIODIC, scenes.WALL, scenes.PERIODIC), les=les)
         p = sj.make_params(cfg, dx=dx, dt=1e-3, rho=1.0, mu=nu, cs=cs, gravity=(0, 0, 0), wall_velocity=walls)
         s = sj.init_state(cfg, p, lambda x, y, z: (gamma * (y - height / 2) + y * (height - y), 0 * x, 0 * x))
-        change[les] = np.asarray(sj.make_step(cfg)(s, p).u[0] - s.u[0])[0, :, 0]
+        change[les] = np.asarray(jax.jit(sj.make_step(cfg))(s, p).u[0] - s.u[0])[0, :, 0]
     G = lambda y: gamma + height - 2 * y
     mu = nu + (cs * dx) ** 2 * G((np.arange(n) + 0.5) * dx)
     # edges j = 0..n at y = j dx; at a wall the even reflection of mu_eff gives the wall cell's

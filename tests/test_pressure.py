@@ -49,16 +49,16 @@ def test_projection_divergence_free_with_density_jumps(case):
         assert float(jnp.sum(un[0][-1])) == pytest.approx(float(jnp.sum(un[0][0])), rel=1e-10)
 
 
-def test_multigrid_iterations_grow_at_most_two_from_32_to_64():
+@pytest.mark.parametrize("case", ["channel", pytest.param("walls", marks=pytest.mark.slow)])
+def test_multigrid_iterations_grow_at_most_two_from_32_to_64(case):
     its = {}
-    for case in ("walls", "channel"):
-        for n in (32, 64):
-            cfg, dx, u, beta = _problem(n, KINDS[case], sj.MGPCG(rtol=1e-8))
-            _, _, st = jax.jit(lambda u, b: project(cfg.pressure_solver, u, b, cfg.boundaries, dx, 0.01))(u, beta)
-            assert bool(st.converged)
-            its[case, n] = int(st.iterations)
-        print(f"{case}: MG-PCG iterations to 1e-8: 32^3 {its[case, 32]}, 64^3 {its[case, 64]}")
-        assert its[case, 64] - its[case, 32] <= 2
+    for n in (32, 64):
+        cfg, dx, u, beta = _problem(n, KINDS[case], sj.MGPCG(rtol=1e-8))
+        _, _, st = jax.jit(lambda u, b: project(cfg.pressure_solver, u, b, cfg.boundaries, dx, 0.01))(u, beta)
+        assert bool(st.converged)
+        its[n] = int(st.iterations)
+    print(f"{case}: MG-PCG iterations to 1e-8: 32^3 {its[32]}, 64^3 {its[64]}")
+    assert its[64] - its[32] <= 2
 
 
 def _dense(apply, shape):
@@ -165,7 +165,7 @@ def test_gradient_wrt_density_matches_finite_difference(case):
 
     x0 = 2.65
     g = jax.jit(jax.grad(loss))(x0)
-    fd = richardson_fd(loss, x0, 0.04)
+    fd = richardson_fd(jax.jit(loss), x0, 0.04)
     print(f"{case}: dL/drho_s = {float(g):.10e}, central FD {float(fd):.10e}")
     assert float(g) == pytest.approx(float(fd), rel=1e-6)
     assert float(jax.jit(loss)(x0)) == pytest.approx(float(loss(x0)), rel=1e-12)  # jit equals eager

@@ -112,7 +112,7 @@ def test_cfl_violation_reports_step_and_stable_dt():
     assert int(err.last_good_state.step) == 0
     with pytest.raises(sj.SimulationError) as e:         # one-step chunks: the peaks one step on
         sj.rollout(sj.make_step(cfg), s, p, 10, chunk=1)
-    after = sj.make_step(cfg)(s, p)
+    after = jax.jit(sj.make_step(cfg))(s, p)
     for c, name in enumerate("uvw"):
         peak = float(jnp.max(jnp.abs(after.u[c])))
         assert f"|{name}| {peak:.3g} m/s at (" in e.value.where and "water" not in e.value.where
@@ -198,7 +198,7 @@ def test_water_at_an_open_top_stops_the_run(top, fill, bit):
     p = sj.make_params(cfg, dx=0.1, dt=1e-3)
     z = (np.arange(6) + 0.5) / 6
     s = sj.init_state(cfg, p, liquid=np.broadcast_to(np.clip((fill - z) * 6 + 0.5, 0, 1), (4, 4, 6)))
-    after = sj.make_step(cfg)(s, p)
+    after = jax.jit(sj.make_step(cfg))(s, p)
     assert int(after.errors) == (errors.SURFACE_AT_TOP if bit else 0)
     if bit:
         with pytest.raises(sj.SimulationError, match=r"stopped at step 0: the free surface reached the open top"
