@@ -11,7 +11,6 @@ import pytest
 
 import stonejax as sj
 from stonejax import coupling
-from stonejax.rollout import _chunk
 from stonejax.state import init_state
 from stonejax.step import make_step
 from stonejax.stones import contact as ct
@@ -37,8 +36,9 @@ def _scene(shape, x, *, n=24, dx=0.005, rho_s=2650.0, move=False, subcells=4, dt
 
 
 def _run(cfg, params, st, n_steps):
-    # the step count and the parameters are arguments: the runs of one Config share a program
-    return _chunk(make_step(cfg), st, params, n_steps)
+    # one chunk of the rollout, whose step count and parameters are arguments: the runs of
+    # one Config share a program (an error bit raises SimulationError)
+    return sj.rollout(make_step(cfg), st, params, n_steps, chunk=n_steps)
 
 
 SPHERE = shapes.from_spheres([((0.0, 0.0, 0.0), 0.02)])
