@@ -294,11 +294,10 @@ def advect_fraction(scheme, f, u, dt, dx, kinds, inflow_fraction, odd_step):
     # round-off whatever the solver tolerance
     residual = divergence(u, kinds, dx) * dt / len(axes)
 
-    def run(order):
-        def go(f):
-            for d in order:
-                f = _sweep(scheme, f, courant[d], dilatation, d, kinds, inflow_fraction, residual)
-            return f
-        return go
-
-    return jax.lax.cond(odd_step, run(axes[::-1]), run(axes), f)
+    if len(axes) == 1:
+        return _sweep(scheme, f, courant[axes[0]], dilatation, axes[0], kinds, inflow_fraction, residual)
+    # one sweep per axis in the program, chosen by the loop: the two orders share it
+    sweeps = [functools.partial(lambda d, f: _sweep(scheme, f, courant[d], dilatation, d, kinds,
+                                                    inflow_fraction, residual), d) for d in axes]
+    order = jnp.where(odd_step, jnp.arange(len(axes))[::-1], jnp.arange(len(axes)))
+    return jax.lax.fori_loop(0, len(axes), lambda i, f: jax.lax.switch(order[i], sweeps, f), f)
