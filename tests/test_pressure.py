@@ -9,7 +9,7 @@ import pytest
 import stonejax as sj
 from stonejax.boundaries import apply_velocity_bc
 from stonejax.fluid.pressure import (PoissonOperator, _prolong_cells, _restrict_cells,
-                                     _restrict_faces, coarsen_shape, level_shapes, project)
+                                     _restrict_faces, coarsen_shape, level_shapes, pcg, project)
 from stonejax.ops import cell_to_faces, divergence
 
 P, W = ("periodic", "periodic"), ("no_slip", "no_slip")
@@ -139,6 +139,30 @@ def test_solvers_agree():
     scale = float(jnp.max(jnp.abs(sols["FFTSolve"])))
     for name in ("MGPCG", "JacobiPCG"):
         assert float(jnp.max(jnp.abs(sols[name] - sols["FFTSolve"]))) <= 1e-9 * scale
+
+
+def test_a_singular_solve_converges_when_round_off_leaves_a_constant_in_A_p():
+    """The recurrence r <- r - alpha A p of CG carries whatever constant round-off leaves in
+    A p; on a singular (all-periodic) problem no iteration can remove it, so pcg keeps r at
+    zero mean. Here the operator adds a constant of 1e-6 of |A p| on purpose: without the
+    projection the residual stalls near 1e-3 (400 iterations); with it the solve converges,
+    in the operator without the constant too."""
+    n = 16
+    exact = PoissonOperator.from_faces((1.0, 1.0, 1.0), 1.0 / n, (P, P, P), (n, n, n))
+
+    class Drifting:
+        singular = True
+
+        def __call__(self, v):
+            y = exact(v)
+            return y + 1e-6 * jnp.sqrt(jnp.mean(y * y))
+
+    b = jax.random.normal(jax.random.PRNGKey(0), (n, n, n))
+    inv = 1.0 / exact.diagonal()
+    x, stats = pcg(Drifting(), b, lambda r: inv * r, 1e-10, 0.0, 400)
+    assert bool(stats.converged) and int(stats.iterations) < 100
+    b0 = b - jnp.mean(b)
+    assert float(jnp.linalg.norm(b0 - exact(x)) / jnp.linalg.norm(b0)) < 1e-9
 
 
 def richardson_fd(f, x0, h):

@@ -147,7 +147,13 @@ class PressureSolver(eqx.Module):
 
 def pcg(op, b, precond, rtol, atol, max_iter):
     """Preconditioned conjugate gradient from x = 0; stops at ||r|| <= max(rtol ||b||, atol).
-    The iteration keeps the dtype of b (a float32 solve stays float32 with x64 enabled)."""
+    The iteration keeps the dtype of b (a float32 solve stays float32 with x64 enabled).
+
+    Where the operator is singular (no outflow face: the constants are its null space) the
+    residual is kept at zero mean after every update. The sum of A p is zero only to
+    round-off, and the recurrence would pile that error up as a constant that no iteration
+    can remove: in float32, with the sums taken in another order (another device, a grid
+    sharded over several), that alone held the residual at 1e-5 relative, above rtol = 1e-6."""
     singular = op.singular
     b = _zero_mean(b, singular)
     apply_op, apply_pc = op, precond
@@ -171,7 +177,7 @@ def pcg(op, b, precond, rtol, atol, max_iter):
         pq = _dot(p, q)
         alpha = rz / jnp.where(pq == 0, 1.0, pq)
         x = x + alpha * p
-        r = r - alpha * q
+        r = _zero_mean(r - alpha * q, singular)
         z = _zero_mean(precond(r), singular)
         rz_new = _dot(r, z)
         p = z + (rz_new / jnp.where(rz == 0, 1.0, rz)) * p
