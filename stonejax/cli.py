@@ -262,10 +262,12 @@ def _same_scene(snapshot, spec):
 
 
 def run_scene(scene, out, *, overrides=(), steps=None, t_end=None, every=None, restart=None, float32=False,
-              progress=True):
+              progress=True, devices=1):
     """The ``run`` command as a function; returns the summary it writes to ``run.json``.
     float64 (the default) switches on ``jax_enable_x64`` for the process; ``float32=True``
-    builds the scene in single precision and leaves the setting as it is."""
+    builds the scene in single precision and leaves the setting as it is. ``devices``: the
+    grid in slabs along x over that many devices (``stonejax.sharding``; a spin-up runs on
+    one), checked before any compute."""
     import dataclasses
 
     import jax
@@ -278,6 +280,7 @@ def run_scene(scene, out, *, overrides=(), steps=None, t_end=None, every=None, r
     from .errors import NEIGHBOR_OVERFLOW, SimulationError
     from .io import Output, read_snapshot
     from .rollout import rollout
+    from .sharding import check_devices, shard_grid
     from .stones.dem import MAX_REGROW
     from .scenes import files
     from .step import make_step
@@ -286,6 +289,10 @@ def run_scene(scene, out, *, overrides=(), steps=None, t_end=None, every=None, r
     if out.exists() and not out.is_dir():
         raise ValueError(f"--out {out}: exists and is not a folder")
     spec = files.read(scene, overrides)                         # every check before any compute
+    try:
+        check_devices(files.cells_along_x(spec), devices)
+    except ValueError as e:
+        raise ValueError(f"--{e}") from None
     use_fast_cpu_compile()
     use_compilation_cache()
     dtype = jnp.float32 if float32 else jnp.float64
@@ -306,6 +313,7 @@ def run_scene(scene, out, *, overrides=(), steps=None, t_end=None, every=None, r
             load += ("run.spin_up=0",)
     cfg, params, state, run = files.load(scene, dtype=dtype, overrides=load,
                                          progress=spin_progress if progress else None)
+    check_devices(cfg.shape[0], devices)         # as cells_along_x foresaw
     dt = float(params.dt)
     if steps is not None and t_end is not None:
         raise ValueError("give --steps or --t-end, not both")
@@ -376,6 +384,8 @@ def run_scene(scene, out, *, overrides=(), steps=None, t_end=None, every=None, r
     t0 = time.perf_counter()
     error = stopped = None
     while int(state.step) < total:
+        if devices > 1:                              # slabs along x; a no-op where they are already
+            state, params = shard_grid(state, cfg, devices), shard_grid(params, cfg, devices)
         k = min(record, total - int(state.step))
         try:
             if cloud is None:
@@ -426,7 +436,7 @@ def run_scene(scene, out, *, overrides=(), steps=None, t_end=None, every=None, r
     summary = {"scene": attrs["scene_name"], "steps": int(state.step), "t": float(state.t), "dt": dt, "dt_cuts": cuts,
                "stopped": stopped,
                "wall_s": wall, "errors": int(state.errors), "error": error, "platform": attrs["platform"],
-               "dtype": attrs["dtype"], "cells": list(cfg.shape)}
+               "dtype": attrs["dtype"], "cells": list(cfg.shape), "devices": devices}
     if cfg.stones is not None:
         d = cfg.stones
         summary["dem_lists"] = {"grown": grown, "max_neighbors": d.max_neighbors, "bed_neighbors": d.bed_neighbors,
@@ -500,6 +510,8 @@ def main(argv=None):
     run.add_argument("--restart", nargs="?", const=True, default=None, metavar="SNAPSHOT",
                      help="continue from the newest snapshot in --out, or from SNAPSHOT")
     run.add_argument("--float32", action="store_true", help="single precision (default float64)")
+    run.add_argument("--devices", type=int, default=1, metavar="N",
+                     help="share the grid out along x over N devices (GPUs; default 1)")
     plot = sub.add_parser("plot", help="trajectory.png from the output folder of `stonejax run`")
     plot.add_argument("folder")
     args = parser.parse_args(argv)
@@ -518,7 +530,8 @@ def main(argv=None):
         elif args.command == "run":
             out = args.out or pathlib.Path(str(args.scene)).stem
             summary = run_scene(args.scene, out, overrides=args.set, steps=args.steps, t_end=args.t_end,
-                                every=args.every, restart=args.restart, float32=args.float32)
+                                every=args.every, restart=args.restart, float32=args.float32,
+                                devices=args.devices)
             print(json.dumps(summary))
             if summary["error"]:
                 print(f"stonejax: the run stopped: {summary['error']}", file=sys.stderr)

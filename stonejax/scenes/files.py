@@ -219,6 +219,13 @@ def read(name_or_path, overrides=()) -> dict:
     return out
 
 
+def cells_along_x(spec: dict) -> int:
+    """The grid's cells along x of a checked scene (``read``), without building it."""
+    if "channel" in spec:                       # channel.channel_reach's grid
+        return round(spec["channel"]["length"] / spec["channel"]["dx"])
+    return spec["grid"]["cells"][0]
+
+
 def load(name_or_path, dtype=None, overrides=(), progress=None):
     """(config, params, state, run) of a scene: ``run`` holds dt [s] and steps.
     ``overrides``: "table.key=value" items applied before the checks (``read``).
