@@ -10,10 +10,12 @@ a memory-bandwidth bound on the step's time follows); the compile time of a jitt
 ``--steps`` steps apart from its run time; the time per step and the projected wall time of
 the file's whole run (time per step x steps, the feed's host work between chunks left out);
 the error bits after the run and the last pressure solve's iterations and residual.
-``--compile-only`` stops after the buffer assignment (no step is run).
+``--compile-only`` stops after the buffer assignment (no step is run). ``--devices N``
+shares the grid out along x over N devices (``stonejax.sharding``); the memory is then that
+of one device's share.
 
 Run:  python benchmarks/full_scale.py [--scene stone_cloud_reach] [--steps 5] [--compile-only]
-                                      [--set channel.length=2.0 ...]
+                                      [--devices 1] [--set channel.length=2.0 ...]
 
 Prints one JSON line per scene and, last, one JSON object with the device and all results.
 No peer runs these scenes (``channel_step.py``).
@@ -33,13 +35,17 @@ from _common import device, time_scan  # noqa: E402
 GIB = 2.0 ** 30
 
 
-def measure(scene, steps, overrides=(), compile_only=False):
+def measure(scene, steps, overrides=(), compile_only=False, devices=1):
     """The record of one scene (module docstring)."""
     from stonejax.scenes import files
+    from stonejax.sharding import check_devices, shard_grid
     from stonejax.step import make_step
+
+    check_devices(files.cells_along_x(files.read(scene, tuple(overrides))), devices)
 
     t0 = time.perf_counter()
     cfg, params, state, run = files.load(scene, dtype=jnp.float32, overrides=tuple(overrides))
+    state, params = shard_grid(state, cfg, devices), shard_grid(params, cfg, devices)
     build_s = time.perf_counter() - t0
     step = make_step(cfg)
     t0 = time.perf_counter()
@@ -48,7 +54,7 @@ def measure(scene, steps, overrides=(), compile_only=False):
     row = {"scene": scene, "overrides": list(overrides), "cells": list(cfg.shape),
            "mcells": round(float(jnp.prod(jnp.asarray(cfg.shape))) / 1e6, 3),
            "stones": cfg.stones.n_stones, "n_sub": cfg.stones.n_sub, "dt": run["dt"], "run_steps": run["steps"],
-           "dtype": "float32", "build_s": round(build_s, 1), "step_compile_s": round(time.perf_counter() - t0, 1)}
+           "dtype": "float32", "devices": devices, "build_s": round(build_s, 1), "step_compile_s": round(time.perf_counter() - t0, 1)}
     if mem is not None:
         row.update({"argument_gib": round(mem.argument_size_in_bytes / GIB, 3),
                     "output_gib": round(mem.output_size_in_bytes / GIB, 3),
@@ -78,12 +84,13 @@ def main():
     ap.add_argument("--steps", type=int, default=5, help="steps timed per scene")
     ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="scene overrides")
     ap.add_argument("--compile-only", action="store_true", help="only the buffer assignment, no step run")
+    ap.add_argument("--devices", type=int, default=1, help="devices the grid is shared out over, along x")
     args = ap.parse_args()
     if args.steps < 1:
         ap.error(f"--steps {args.steps}: must be >= 1")
     rows = []
     for scene in args.scene.split(","):
-        row = measure(scene, args.steps, args.set, args.compile_only)
+        row = measure(scene, args.steps, args.set, args.compile_only, args.devices)
         rows.append(row)
         print(json.dumps(row), flush=True)
     print(json.dumps({"benchmark": "full_scale", "device": device(), "results": rows}))
