@@ -18,6 +18,8 @@ from stonejax.sharding import check_devices
 def _run_child(code, tmp_path):
     env = dict(os.environ)
     env["XLA_FLAGS"] = (env.get("XLA_FLAGS", "") + " --xla_force_host_platform_device_count=2").strip()
+    env["STONEJAX_CACHE_DIR"] = "off"                  # compile afresh: no programs of earlier runs
+    env.pop("JAX_COMPILATION_CACHE_DIR", None)
     script = tmp_path / "child.py"
     script.write_text(textwrap.dedent(code))
     done = subprocess.run([sys.executable, str(script)], env=env, cwd=tmp_path, capture_output=True, text=True,
@@ -68,27 +70,36 @@ def test_the_fed_channel_in_two_slabs_equals_one_device(tmp_path):
     assert "33 cells along x do not divide among 2 devices" in out["refused"] and "[1]" in out["refused"]
 
 
-@pytest.mark.slow              # two runs of the one-stone reach in a child process: about 90 s
 def test_stonejax_run_on_two_devices_follows_the_one_device_trajectory(tmp_path):
     """``run_scene(devices=2)``, the one-stone reach in float32 (the CG's sums then taken in
     slabs), 30 steps: no error bit, the stone's trajectory within 1e-5 m of the single
-    device's, and run.json records the devices."""
+    device's, and run.json records the devices; the two-device run restarted from its
+    snapshot at step 10 ends bitwise where it did."""
     out = _run_child("""
-        import json
+        import json, shutil
+        import h5py
         import numpy as np
         from stonejax import cli
         kw = dict(overrides=["channel.length=0.64", "channel.width=0.2"], steps=30, every=10, float32=True, progress=False)
         one = cli.run_scene("one_stone", "one", devices=1, **kw)
         two = cli.run_scene("one_stone", "two", devices=2, **kw)
         rows = [np.loadtxt(f"{d}/trajectory.csv", delimiter=",", skiprows=2, ndmin=2) for d in ("one", "two")]
+        shutil.copytree("two", "again")
+        cli.run_scene("one_stone", "again", devices=2, restart="again/snap_00000010.h5", **kw)
+        names = []
+        with h5py.File("two/snap_00000030.h5") as a, h5py.File("again/snap_00000030.h5") as b:
+            a["state"].visititems(lambda n, d: names.append(n) if isinstance(d, h5py.Dataset) else None)
+            bitwise = all(np.array_equal(a["state"][n][()], b["state"][n][()]) for n in names)
         print(json.dumps({"errors": [one["errors"], two["errors"]], "devices": [one["devices"], two["devices"]],
                           "steps": two["steps"], "rows": rows[0].shape[0],
                           "gap": float(np.abs(rows[0][:, 2:5] - rows[1][:, 2:5]).max()),
-                          "moved": float(np.abs(rows[0][-1, 2:5] - rows[0][0, 2:5]).max())}))
+                          "moved": float(np.abs(rows[0][-1, 2:5] - rows[0][0, 2:5]).max()),
+                          "leaves": len(names), "restart_bitwise": bitwise}))
     """, tmp_path)
     print("\n", out)
     assert out["errors"] == [0, 0] and out["devices"] == [1, 2] and out["steps"] == 30
     assert out["rows"] == 4 and out["moved"] > 1e-3 and out["gap"] < 1e-5
+    assert out["leaves"] > 10 and out["restart_bitwise"]
 
 
 def test_devices_are_refused_before_any_compute(tmp_path, capsys):
