@@ -113,3 +113,46 @@ def test_devices_are_refused_before_any_compute(tmp_path, capsys):
     assert not out.exists()
     with pytest.raises(ValueError, match="devices = 1.5"):
         check_devices(10, 1.5)
+
+
+@pytest.mark.slow              # two reverse-mode programs of a coupled rollout: about 70 s
+def test_the_gradient_through_two_slabs_equals_one_device(tmp_path):
+    """d v_z / d rho_s of a stone settling in a walled box (16^3 cells, float64, 10 coupled
+    steps, reverse mode through the projection's implicit solve): the two-slab value and
+    gradient equal the single device's to 1e-13."""
+    out = _run_child("""
+        import dataclasses, json
+        import jax, jax.numpy as jnp, numpy as np
+        jax.config.update("jax_enable_x64", True)
+        import stonejax as sj
+        from stonejax import coupling, sharding
+        from stonejax.state import init_state
+        from stonejax.stones import contact as ct, dem, rigid, shapes
+        n, dx, dt, rho, g = 16, 0.005, 1e-3, 1000.0, 9.81
+        unit = shapes.pad_shapes([shapes.from_spheres([((0.0, 0.0, 0.0), 0.02)])], rho_s=1.0)
+        L = n * dx
+        dcfg = dem.DEMConfig(n_stones=1, capacity=1, lo=(0, 0, 0), hi=(L, L, L), cell=L / 2, skin=0.002, max_neighbors=0)
+        cfg = sj.Config(shape=(n, n, n), boundaries=(("no_slip", "no_slip"),) * 3, stones=dcfg,
+                        pressure_solver=sj.MGPCG(rtol=1e-10, max_iter=400),
+                        coupling=coupling.Coupling(subcells=2, window=coupling.window_for(unit, dx)))
+        z = (np.arange(n) + 0.5) * dx
+        dp0 = dem.DEMParams(contact=ct.contact_params(), clumps=unit, gravity=jnp.array([0.0, 0.0, -g]))
+        base = sj.make_params(cfg, dx=dx, dt=dt, rho=rho, rho_s=2000.0, stones=dp0)
+        ds = dem.init_state(dcfg, dp0, rigid.init_body(np.array([[0.0401, 0.0397, 0.0412]])))
+        st0 = init_state(cfg, base, pressure=np.broadcast_to(rho * g * (L - z), (n, n, n)), stones=ds)
+        step = sj.make_step(cfg)
+
+        def vz(rho_s, st, base):
+            clumps = dataclasses.replace(unit, mass=rho_s * unit.mass, inertia=rho_s * unit.inertia)
+            p = dataclasses.replace(base, rho_s=rho_s, stones=dataclasses.replace(dp0, clumps=clumps))
+            return sj.scan_steps(step, st, p, 10).stones.body.v[0, 2]
+
+        f = jax.jit(jax.value_and_grad(vz))
+        one = f(jnp.asarray(2000.0), st0, base)
+        two = f(jnp.asarray(2000.0), sharding.shard_grid(st0, cfg, 2), sharding.shard_grid(base, cfg, 2))
+        print(json.dumps({"one": [float(v) for v in one], "two": [float(v) for v in two]}))
+    """, tmp_path)
+    print("\n", out)
+    (v1, g1), (v2, g2) = out["one"], out["two"]
+    assert v1 < 0 and g1 != 0
+    assert abs(v2 - v1) <= 1e-13 * abs(v1) and abs(g2 - g1) <= 1e-13 * abs(g1)
