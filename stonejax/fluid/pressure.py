@@ -152,8 +152,8 @@ def pcg(op, b, precond, rtol, atol, max_iter):
     Where the operator is singular (no outflow face: the constants are its null space) the
     residual is kept at zero mean after every update. The sum of A p is zero only to
     round-off, and the recurrence would pile that error up as a constant that no iteration
-    can remove: in float32, with the sums taken in another order (another device, a grid
-    sharded over several), that alone held the residual at 1e-5 relative, above rtol = 1e-6."""
+    can remove: in float32, with the sums taken in another order (the grid in two slabs,
+    ``stonejax.sharding``), that alone held the residual at 1e-5 relative, above rtol = 1e-6."""
     singular = op.singular
     b = _zero_mean(b, singular)
     apply_op, apply_pc = op, precond

@@ -297,7 +297,9 @@ def advect_fraction(scheme, f, u, dt, dx, kinds, inflow_fraction, odd_step):
     if len(axes) == 1:
         return _sweep(scheme, f, courant[axes[0]], dilatation, axes[0], kinds, inflow_fraction, residual)
     # one sweep per axis in the program, chosen by the loop: the two orders share it
-    sweeps = [functools.partial(lambda d, f: _sweep(scheme, f, courant[d], dilatation, d, kinds,
-                                                    inflow_fraction, residual), d) for d in axes]
+    def sweep(d):
+        return lambda f: _sweep(scheme, f, courant[d], dilatation, d, kinds, inflow_fraction, residual)
+
+    sweeps = [sweep(d) for d in axes]
     order = jnp.where(odd_step, jnp.arange(len(axes))[::-1], jnp.arange(len(axes)))
     return jax.lax.fori_loop(0, len(axes), lambda i, f: jax.lax.switch(order[i], sweeps, f), f)
