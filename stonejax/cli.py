@@ -266,8 +266,8 @@ def run_scene(scene, out, *, overrides=(), steps=None, t_end=None, every=None, r
     """The ``run`` command as a function; returns the summary it writes to ``run.json``.
     float64 (the default) switches on ``jax_enable_x64`` for the process; ``float32=True``
     builds the scene in single precision and leaves the setting as it is. ``devices``: the
-    grid in slabs along x over that many devices (``stonejax.sharding``; a spin-up runs on
-    one), checked before any compute."""
+    grid in slabs along x over that many devices (``stonejax.sharding``; a spin-up too),
+    checked before any compute."""
     import dataclasses
 
     import jax
@@ -312,7 +312,7 @@ def run_scene(scene, out, *, overrides=(), steps=None, t_end=None, every=None, r
         else:                                    # the snapshot holds the state: no spin-up to redo
             load += ("run.spin_up=0",)
     cfg, params, state, run = files.load(scene, dtype=dtype, overrides=load,
-                                         progress=spin_progress if progress else None)
+                                         progress=spin_progress if progress else None, devices=devices)
     check_devices(cfg.shape[0], devices)         # as cells_along_x foresaw
     dt = float(params.dt)
     if steps is not None and t_end is not None:

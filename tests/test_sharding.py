@@ -47,9 +47,10 @@ def test_the_fed_channel_in_two_slabs_equals_one_device(tmp_path):
         ss, ps = sharding.shard_grid(r.state, r.config, 2), sharding.shard_grid(r.params, r.config, 2)
         a = rollout(step, r.state, r.params, 10, chunk=10)
         b = rollout(step, ss, ps, 10, chunk=10)
-        rel = lambda x, y: float(jnp.max(jnp.abs(x - y)) / jnp.maximum(jnp.max(jnp.abs(x)), 1e-300))
-        fields = {"u": max(rel(x, y) for x, y in zip(a.u, b.u)), "p": rel(a.p, b.p), "f": rel(a.f, b.f),
-                  "stone": rel(a.stones.body.x, b.stones.body.x)}
+        top = lambda xs: max(float(jnp.max(jnp.abs(x))) for x in xs)      # one scale for the velocity's components
+        rel = lambda x, y: top([p - q for p, q in zip(x, y)]) / top(x)
+        fields = {"u": rel(a.u, b.u), "p": rel([a.p], [b.p]), "f": rel([a.f], [b.f]),
+                  "stone": rel([a.stones.body.x], [b.stones.body.x])}
         n = _chunk._cache_size()
         c = rollout(step, b, ps, 7, chunk=7)
         try:
@@ -156,3 +157,27 @@ def test_the_gradient_through_two_slabs_equals_one_device(tmp_path):
     (v1, g1), (v2, g2) = out["one"], out["two"]
     assert v1 < 0 and g1 != 0
     assert abs(v2 - v1) <= 1e-13 * abs(v1) and abs(g2 - g1) <= 1e-13 * abs(g1)
+
+
+@pytest.mark.slow              # two spin-ups of a small cloud reach: about a minute
+def test_a_spin_up_in_two_slabs_equals_one_device(tmp_path):
+    """``channel.spin_up(devices=2)`` of a 0.64 m cloud reach under the log bed law, float64,
+    0.03 s of water alone: the water's velocity and pressure equal the single device's to
+    1e-12 of their scale (the largest of the velocity's three components: u_y and u_z are
+    nearly nil here), and the stones come back at their starting poses."""
+    out = _run_child("""
+        import json
+        import jax, jax.numpy as jnp
+        jax.config.update("jax_enable_x64", True)
+        from stonejax.scenes.channel import cloud_reach, spin_up
+        r = cloud_reach(length=0.64, width=0.2, dx=0.02, bed_law="log")
+        a, b = spin_up(r, 0.03), spin_up(r, 0.03, devices=2)
+        top = lambda xs: max(float(jnp.max(jnp.abs(x))) for x in xs)      # one scale for the velocity's components
+        rel = lambda x, y: top([p - q for p, q in zip(x, y)]) / top(x)
+        print(json.dumps({"u": rel(a.state.u, b.state.u), "p": rel([a.state.p], [b.state.p]),
+                          "moved": rel(r.state.u, a.state.u),
+                          "stones_back": bool(jnp.all(b.state.stones.body.x == r.state.stones.body.x))}))
+    """, tmp_path)
+    print("\n", out)
+    assert out["moved"] > 1e-6 and out["stones_back"]
+    assert out["u"] < 1e-12 and out["p"] < 1e-12

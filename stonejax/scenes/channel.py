@@ -284,7 +284,7 @@ CONCENTRATION = 0.015
 SPIN_CHUNK = 100      # steps of the spin-up between host checks (error bits, progress)
 
 
-def spin_up(reach: Reach, seconds: float, *, progress=None) -> Reach:
+def spin_up(reach: Reach, seconds: float, *, progress=None, devices: int = 1) -> Reach:
     """``reach`` with its water run for ``seconds`` [s] with every stone masked out (no solid
     fraction, no contacts), then the stones put back at rest at their initial poses: the
     stones released into a developed flow instead of the start's 1/7-power profile, which at
@@ -292,9 +292,12 @@ def spin_up(reach: Reach, seconds: float, *, progress=None) -> Reach:
     The clock restarts at the release (the state's t and step are the start's), so that a
     scene's times count from it. ``progress(steps_done, steps_total, t)``, if given, is called
     on the host before the first step and after every ``SPIN_CHUNK`` steps (t [s] the water's
-    time). Raises ValueError, naming the error bits, if the water's run sets any."""
+    time). ``devices``: the water's run with the grid in that many slabs along x
+    (``stonejax.sharding``). Raises ValueError, naming the error bits, if the water's run sets
+    any."""
     from ..errors import SimulationError
     from ..rollout import rollout
+    from ..sharding import shard_grid
     from ..step import make_step
 
     if not (isinstance(seconds, (int, float)) and math.isfinite(seconds) and seconds > 0):
@@ -306,6 +309,7 @@ def spin_up(reach: Reach, seconds: float, *, progress=None) -> Reach:
     start = reach.state
     bed = reach.params.bed_fraction
     bare = dataclasses.replace(start, a=jnp.zeros_like(start.a) if bed is None else jnp.minimum(bed, 1.0).astype(start.a.dtype))
+    bare, hidden = shard_grid(bare, reach.config, devices), shard_grid(hidden, reach.config, devices)
     report = None if progress is None else (
         lambda w: progress(int(w.step) - int(start.step), n, float(w.t) - float(start.t)))
     if report is not None:
@@ -483,13 +487,14 @@ def fed_channel(*, feed_mass: float = 360.0, feed_time: float = 4.0, feed_start:
     return dataclasses.replace(out, info=info), feed
 
 
-def cloud_from_spec(spec: dict, dtype=None, progress=None):
+def cloud_from_spec(spec: dict, dtype=None, progress=None, devices=1):
     """(config, params, state, run) of a checked cloud scene file (``scenes.files.read``):
     ``run`` holds dt [s], steps (to ``[run] t_end``), no stop_x (the stones circulate), and
     ``stats``: the time from which statistics records count
     (``[run] stats_start``, after the spin-up) and the bed top [m] that heights start from.
     ``[run] spin_up`` > 0: the water first runs that long without the stones (``spin_up``),
-    and the run's times count from the stones' release; ``progress`` is ``spin_up``'s."""
+    and the run's times count from the stones' release; ``progress`` and ``devices`` are
+    ``spin_up``'s."""
     c, b, s, k, cl, r = (spec[t] for t in ("channel", "bed", "stones", "contact", "cloud", "run"))
     if not b["radius_min"] <= b["radius_max"]:
         raise ValueError(f"[bed] radius_min = {b['radius_min']}: must be <= radius_max = {b['radius_max']}")
@@ -503,7 +508,7 @@ def cloud_from_spec(spec: dict, dtype=None, progress=None):
                         seed=b["seed"], rho_s=s["density"], subcells=s["subcells"], force=s["force"], law=k["law"], E=k["E"],
                         h=k["h"], mu=k["mu"], cfl=r["cfl"], dtype=dtype)
     if r["spin_up"] > 0:
-        reach = spin_up(reach, r["spin_up"], progress=progress)
+        reach = spin_up(reach, r["spin_up"], progress=progress, devices=devices)
     run = {"dt": reach.dt, "steps": math.ceil(r["t_end"] / reach.dt - 1e-9), "stop_x": None,
            "stats": {"start": r["stats_start"], "bed_top": reach.bed_top}}
     return reach.config, reach.params, reach.state, run

@@ -226,10 +226,11 @@ def cells_along_x(spec: dict) -> int:
     return spec["grid"]["cells"][0]
 
 
-def load(name_or_path, dtype=None, overrides=(), progress=None):
+def load(name_or_path, dtype=None, overrides=(), progress=None, devices=1):
     """(config, params, state, run) of a scene: ``run`` holds dt [s] and steps.
     ``overrides``: "table.key=value" items applied before the checks (``read``).
-    ``progress``: a cloud scene's spin-up reports to it (``channel.spin_up``)."""
+    ``progress``: a cloud scene's spin-up reports to it; ``devices``: the slabs it runs in
+    (``channel.spin_up``)."""
     from .. import coupling
     from ..config import Config
     from ..params import make_params
@@ -243,7 +244,7 @@ def load(name_or_path, dtype=None, overrides=(), progress=None):
         return fed_from_spec(s, dtype)
     if "cloud" in s:
         from .channel import cloud_from_spec
-        return cloud_from_spec(s, dtype, progress)
+        return cloud_from_spec(s, dtype, progress, devices)
     if "channel" in s:
         from .channel import from_spec
         return from_spec(s, dtype)
