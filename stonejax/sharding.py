@@ -10,7 +10,8 @@ multigrid's coarse levels too), each dot product of the CG into a partial sum an
 all-reduce, and leaves the stones' small arrays replicated. In the periodic reach no field
 is gathered whole (only an integer table of the 32 columns along x, in the compiled
 program of a 32 x 10 x 19 reach with one stone); the fed channel, whose x faces stay whole
-(below), gathers three padded fields a step.
+(below), gathers three fields a step, two of them the new x faces computed in slabs and
+made whole again.
 The slabs survive the step, the rollout's loop and a restart (``io.read_snapshot`` puts the
 leaves back on the template's devices), so a run compiles one program.
 
