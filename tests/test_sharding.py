@@ -15,13 +15,24 @@ from stonejax import cli
 from stonejax.sharding import check_devices
 
 
+# the children's comparison: the largest difference over the largest value of a list of
+# fields (the velocity's three components share one scale: u_y and u_z may be nearly nil)
+_REL = """
+import jax.numpy as _jnp
+def top(xs):
+    return max(float(_jnp.max(_jnp.abs(x))) for x in xs)
+def rel(x, y):
+    return top([p - q for p, q in zip(x, y)]) / top(x)
+"""
+
+
 def _run_child(code, tmp_path):
     env = dict(os.environ)
     env["XLA_FLAGS"] = (env.get("XLA_FLAGS", "") + " --xla_force_host_platform_device_count=2").strip()
     env["STONEJAX_CACHE_DIR"] = "off"                  # compile afresh: no programs of earlier runs
     env.pop("JAX_COMPILATION_CACHE_DIR", None)
     script = tmp_path / "child.py"
-    script.write_text(textwrap.dedent(code))
+    script.write_text(_REL + textwrap.dedent(code))
     done = subprocess.run([sys.executable, str(script)], env=env, cwd=tmp_path, capture_output=True, text=True,
                           timeout=900)
     assert done.returncode == 0, done.stderr[-3000:]
@@ -47,8 +58,6 @@ def test_the_fed_channel_in_two_slabs_equals_one_device(tmp_path):
         ss, ps = sharding.shard_grid(r.state, r.config, 2), sharding.shard_grid(r.params, r.config, 2)
         a = rollout(step, r.state, r.params, 10, chunk=10)
         b = rollout(step, ss, ps, 10, chunk=10)
-        top = lambda xs: max(float(jnp.max(jnp.abs(x))) for x in xs)      # one scale for the velocity's components
-        rel = lambda x, y: top([p - q for p, q in zip(x, y)]) / top(x)
         fields = {"u": rel(a.u, b.u), "p": rel([a.p], [b.p]), "f": rel([a.f], [b.f]),
                   "stone": rel([a.stones.body.x], [b.stones.body.x])}
         n = _chunk._cache_size()
@@ -172,8 +181,6 @@ def test_a_spin_up_in_two_slabs_equals_one_device(tmp_path):
         from stonejax.scenes.channel import cloud_reach, spin_up
         r = cloud_reach(length=0.64, width=0.2, dx=0.02, bed_law="log")
         a, b = spin_up(r, 0.03), spin_up(r, 0.03, devices=2)
-        top = lambda xs: max(float(jnp.max(jnp.abs(x))) for x in xs)      # one scale for the velocity's components
-        rel = lambda x, y: top([p - q for p, q in zip(x, y)]) / top(x)
         print(json.dumps({"u": rel(a.state.u, b.state.u), "p": rel([a.state.p], [b.state.p]),
                           "moved": rel(r.state.u, a.state.u),
                           "stones_back": bool(jnp.all(b.state.stones.body.x == r.state.stones.body.x))}))

@@ -110,6 +110,11 @@ class Reach:
     info: dict
 
 
+def cells_along(extent: float, dx: float) -> int:
+    """The cells of size ``dx`` [m] across ``extent`` [m] of a reach (the nearest count)."""
+    return round(extent / dx)
+
+
 def channel_reach(*, length: float = 2.0, width: float = 0.3, dx: float = 0.02, slope: float = 1 / 20,
                   discharge: float = 0.5, channel_width: float = 1.0, bed_radius=(0.015, 0.025),
                   top_range: float = 0.02, air: float = 0.5, shapes=("compact",), diameters=(0.06,),
@@ -181,7 +186,7 @@ def channel_reach(*, length: float = 2.0, width: float = 0.3, dx: float = 0.02, 
     bed_base = r_hi + top_range                      # bed tops at most here
     k_s = r_lo + r_hi
     q = discharge / channel_width
-    nx, ny = round(length / dx), round(width / dx)
+    nx, ny = cells_along(length, dx), cells_along(width, dx)
     L, W = nx * dx, ny * dx
     bed = bedmod.rough_bed(L, W, radius=(r_lo, r_hi), top_range=top_range, z_top=bed_base, seed=seed)
     level = None

@@ -222,7 +222,8 @@ def read(name_or_path, overrides=()) -> dict:
 def cells_along_x(spec: dict) -> int:
     """The grid's cells along x of a checked scene (``read``), without building it."""
     if "channel" in spec:                       # channel.channel_reach's grid
-        return round(spec["channel"]["length"] / spec["channel"]["dx"])
+        from .channel import cells_along
+        return cells_along(spec["channel"]["length"], spec["channel"]["dx"])
     return spec["grid"]["cells"][0]
 
 
