@@ -358,8 +358,7 @@ def run_scene(scene, out, *, overrides=(), steps=None, t_end=None, every=None, r
     step = make_step(cfg)
     if feed is not None:
         def fed(params, state):
-            dp, ds = feed.apply(cfg.stones, params.stones, state.stones, float(state.t))
-            return dataclasses.replace(params, stones=dp), dataclasses.replace(state, stones=ds)
+            return feed.apply_coupled(cfg, params, state, float(state.t))
 
         if restart is None:
             params, state = fed(params, state)

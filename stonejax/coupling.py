@@ -130,10 +130,10 @@ class Coupling:
             raise ValueError(f"Coupling.return_region = {self.return_region!r}: must be one of {RETURN_REGIONS}")
         if self.force not in FORCES:
             raise ValueError(f"Coupling.force = {self.force!r}: must be one of {FORCES}")
-        if self.force == "balanced" and self.return_region == "shell" and self.viscous_shell <= 0:
-            raise ValueError(f"Coupling.viscous_shell = {self.viscous_shell!r}: the balanced force with "
-                             f"return_region = 'shell' returns momentum to the shell outside the stone and needs "
-                             f"a shell > 0 cells")
+        if self.force in ("exchange", "balanced") and self.viscous_shell < 1:
+            raise ValueError(f"Coupling.viscous_shell = {self.viscous_shell!r}: the {self.force} force shares the water "
+                             f"a stone covers or leaves in a step among the stones by their shells, which must reach "
+                             f"the faces it leaves: >= 1 cell")
 
 
 def window_for(clumps, dx, margin: int = 2) -> int:
@@ -543,8 +543,15 @@ def exchange_force(config, body, windows, faces, u_old, u_star, u_new, rho_s, rh
     of (10)), the second the predictor's pressure, viscous and advective fluxes into the
     stone's region (the rest of (10)), without the weight of the water the stone displaces,
     and the third the water on the faces the stone moves into, which joins it (a_covered =
-    a^n - a^{n-1}, negative where it moves out; the global field, so exact for a stone whose
-    window holds no other stone). With the relaxed merge (``merged`` = the blended velocity and
+    a^n - a^{n-1}, negative where it moves out). a_covered is a global field, and a window
+    may hold other stones, or their windows a stone that is out of play: each face's a_covered
+    goes to the stones by their shares s / sum s of the grown stone s (``Coupling.viscous_shell``
+    cells beyond the surface, which hold the faces a stone leaves in a step), so that no face is
+    counted twice and a stone out of play (s = 0) takes none. Counted once per window, the
+    water that a passing stone covered in a neighbour's window went to both, and the balanced
+    force handed that twice-counted momentum back to the water: in a fed channel at 0.02 m cells,
+    where the stones waiting for their turn sit in the insertion region, jets of 10 m/s formed
+    beside stones moving with the water. With the relaxed merge (``merged`` = the blended velocity and
     the share q of ``blend``) the first term is a rho_s ((u^{n+1} - u_blend) + q (u* - u_s)):
     the projection's change plus the impulse the merge took from the stone's share."""
     origin = windows[0]
@@ -553,9 +560,11 @@ def exchange_force(config, body, windows, faces, u_old, u_star, u_new, rho_s, rh
     F = []
     torque = jnp.zeros_like(body.x)
     for c in range(3):
-        blocks, xf = faces[c][2], faces[c][3]
+        blocks, xf, grown = faces[c][2], faces[c][3], faces[c][4]
         shape = blocks.shape[1:]
         g = lambda field: _gather(field, config.boundaries, origin, shape)
+        total = g(_scatter(config.face_shape(c), config.boundaries, origin, grown))
+        share = jnp.where(total > 0, grown / jnp.where(total > 0, total, 1.0), 0.0)
         r = xf - body.x[:, None, None, None, :]
         us = body.v[:, c][:, None, None, None] + jnp.cross(w_world[:, None, None, None, :], r)[..., c]
         rf = rho_fluid_faces[c]
@@ -567,7 +576,7 @@ def exchange_force(config, body, windows, faces, u_old, u_star, u_new, rho_s, rh
             u_b, q = merged[0][c], merged[1][c]
             solid = g(u_new[c]) - g(u_b) + g(q) * (g(u_star[c]) - us)
         dp = (blocks * (rho_s * solid + rf * (g(u_star[c]) - uo - dt * gravity[c]))
-              + g(a_covered[c]) * rf * uo) * (vol / dt)
+              + share * g(a_covered[c]) * rf * uo) * (vol / dt)
         F.append(jnp.sum(dp, axis=(1, 2, 3)))
         e = jnp.zeros(3, r.dtype).at[c].set(1.0)
         torque = torque + jnp.sum(jnp.cross(r, e) * dp[..., None], axis=(1, 2, 3))

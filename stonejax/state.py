@@ -55,9 +55,9 @@ def _fraction_field(name, value, config, dtype, enabled, flag):
 
 
 @functools.partial(jax.jit, static_argnums=0)
-def _stone_solid(config, body, clumps, dx, bed):
-    """The solid fraction of the stones and the bed as one program (run op by op, it compiled
-    about 75 small ones)."""
+def stone_solid(config, body, clumps, dx, bed):
+    """The solid fraction (4) of the stones and the bed as one program (run op by op, it
+    compiled about 75 small ones)."""
     from .coupling import solid_fraction
     return solid_fraction(config, config.coupling, body, clumps, dx, bed)[0]
 
@@ -101,7 +101,7 @@ def init_state(config, params, velocity=None, pressure=None, solid=None, liquid=
             # built for a DEM config without the fluid's walls: rebuild (and check) with them
             from .stones.dem import init_state as dem_init
             stones = dem_init(config.stones, params.stones, stones.body)
-        solid = _stone_solid(config, stones.body, params.stones.clumps, params.dx, params.bed_fraction)
+        solid = stone_solid(config, stones.body, params.stones.clumps, params.dx, params.bed_fraction)
         fluid_force = (jnp.zeros_like(stones.body.x), jnp.zeros_like(stones.body.x))
         if config.coupling.force == "balanced":
             force_return = (jnp.zeros_like(stones.body.x), jnp.zeros_like(stones.body.x))

@@ -132,12 +132,17 @@ def test_heavy_sphere_sinks_and_light_one_rises(force):
 
 
 def _periodic_scene(rho_s, v0, *, n=16, dx=0.005, D=0.03, dt=2e-3, gravity=0.0, force="exchange", merge=0.0,
-                    mu=1e-2, return_torque=False):
+                    mu=1e-2, return_torque=False, x0=None, in_play=None):
     """A sphere moving through water in a box periodic along x and y between free-slip walls
-    in z (no wall can push along x or y)."""
-    clumps = shapes.pad_shapes([shapes.from_spheres([((0.0, 0.0, 0.0), D / 2)])], rho_s=rho_s)
+    in z (no wall can push along x or y); or several, at ``x0`` (B, 3) [m] with velocities
+    ``v0`` (B, 3), those not ``in_play`` masked out."""
     L = n * dx
-    dcfg = dem.DEMConfig(n_stones=1, capacity=1, lo=(0, 0, 0), hi=(L, L, L), cell=L / 2, skin=0.002, max_neighbors=0)
+    x0 = np.array([[L / 2 + 0.001, L / 2 - 0.0007, L / 2]]) if x0 is None else np.asarray(x0, float)
+    b = len(x0)
+    clumps = shapes.pad_shapes([shapes.from_spheres([((0.0, 0.0, 0.0), D / 2)])] * b, rho_s=rho_s)
+    if in_play is not None:
+        clumps = dataclasses.replace(clumps, mask=clumps.mask & jnp.asarray(in_play)[:, None])
+    dcfg = dem.DEMConfig(n_stones=b, capacity=1, lo=(0, 0, 0), hi=(L, L, L), cell=L / 2, skin=0.002, max_neighbors=0)
     per, fs = ("periodic",) * 2, ("free_slip",) * 2
     cfg = sj.Config(shape=(n, n, n), boundaries=(per, per, fs), stones=dcfg,
                     coupling=coupling.Coupling(subcells=2, force=force, window=coupling.window_for(clumps, dx),
@@ -145,8 +150,7 @@ def _periodic_scene(rho_s, v0, *, n=16, dx=0.005, D=0.03, dt=2e-3, gravity=0.0, 
     g = (0.0, 0.0, -gravity)
     dp = dem.DEMParams(contact=ct.contact_params(), clumps=clumps, gravity=jnp.asarray(g))
     params = sj.make_params(cfg, dx=dx, dt=dt, rho=RHO, mu=mu, rho_s=rho_s, gravity=g, stones=dp)
-    ds = dem.init_state(dcfg, dp, rigid.init_body(np.array([[L / 2 + 0.001, L / 2 - 0.0007, L / 2]]),
-                                                  v=np.asarray([v0])))
+    ds = dem.init_state(dcfg, dp, rigid.init_body(x0, v=np.asarray(v0, float).reshape(b, 3)))
     z = (np.arange(n) + 0.5) * dx
     return cfg, params, init_state(cfg, params, pressure=np.broadcast_to(RHO * gravity * (L - z), (n, n, n)),
                                    stones=ds)
@@ -188,6 +192,31 @@ def test_water_plus_stone_momentum_is_conserved(rho_s, merge):
     for _ in range(10):
         st = step(st, params)
     assert float(np.max(np.abs(_momentum(params, st) - p0))) / scale > 1e-3
+
+
+def test_momentum_is_conserved_where_windows_overlap_and_hold_a_stone_out_of_play():
+    """Two spheres 7.2 cells apart, whose windows (10 cells) each hold part of the other, and
+    a third out of play (masked, as a fed run's stones waiting for their turn) whose window
+    both pass: the water each covers or leaves in a step goes to it alone (``exchange_force``),
+    so water plus stones still conserve momentum to round-off and the stone out of play gets
+    no force. Counted once per window, the water a stone covered in another's window went to
+    both: this scene then made 2 % of the moving stones' momentum in 30 steps, and gave the
+    stone out of play a force."""
+    L = 16 * 0.005
+    x0 = [[L / 2 - 0.018, L / 2, L / 2], [L / 2 + 0.018, L / 2 + 0.003, L / 2], [L / 2, L / 2 + 0.04, L / 2]]
+    v0 = [[0.1, 0.03, 0.0], [0.1, -0.03, 0.0], [0.0, 0.0, 0.0]]
+    cfg, params, st = _periodic_scene(2000.0, v0, x0=x0, in_play=[True, True, False], gravity=G)
+    step = jax.jit(make_step(cfg))
+    p0 = _momentum(params, st)
+    scale = float(params.stones.clumps.mass[0]) * 0.1
+    worst = 0.0
+    for _ in range(30):
+        st = step(st, params)
+        worst = max(worst, float(np.max(np.abs(_momentum(params, st) - p0))) / scale)
+    assert int(st.errors) == 0
+    assert float(st.stones.body.v[0, 0]) < 0.099                    # the moving stones gave momentum away
+    assert float(jnp.max(jnp.abs(st.fluid_force[0][2]))) == 0.0     # and the one out of play got none
+    assert worst < 1e-12
 
 
 def _faces(a, us):
@@ -262,8 +291,11 @@ def test_bad_stone_input_is_refused():
         coupling.Coupling(subcells=0)
     with pytest.raises(ValueError, match=r"Coupling.force = 'drag'"):
         coupling.Coupling(force="drag")
-    with pytest.raises(ValueError, match=r"Coupling.viscous_shell = 0: the balanced force .* needs a shell > 0"):
+    with pytest.raises(ValueError, match=r"Coupling.viscous_shell = 0: the balanced force shares .* >= 1 cell"):
         coupling.Coupling(force="balanced", viscous_shell=0, return_region="shell")
+    with pytest.raises(ValueError, match=r"Coupling.viscous_shell = 0.5: the exchange force shares .* >= 1 cell"):
+        coupling.Coupling(force="exchange", viscous_shell=0.5)
+    assert coupling.Coupling(force="volume", viscous_shell=0).viscous_shell == 0
     with pytest.raises(ValueError, match=r"Coupling.return_torque = True with force = 'volume'"):
         coupling.Coupling(force="volume", return_torque=True)
     with pytest.raises(ValueError, match=r"Coupling.return_torque = 'yes': must be True or False"):

@@ -154,3 +154,79 @@ def test_host_sphere_positions_equal_the_rigid_body_rotation():
     c, x = rng.normal(size=(5, 9, 3)), rng.normal(size=(5, 3))
     ref = np.asarray(quat_rotate(jnp.asarray(np.broadcast_to(q[:, None], (5, 9, 4))), jnp.asarray(c))) + x[:, None]
     np.testing.assert_allclose(_sphere_positions(q, x, c), ref, rtol=0, atol=1e-14)
+
+
+def _fed_water(force, U=0.5, n=16, dx=0.005, dt=2e-3):
+    """A 30 mm sphere waiting (masked) in water moving uniformly at U along x, periodic in x
+    and y between free-slip walls in z, no gravity; its feed puts it in play at the box's
+    centre moving at U. Returns (config, params, state, feed)."""
+    import stonejax as sj
+    from stonejax import coupling
+    from stonejax.state import init_state
+    L = n * dx
+    clumps, feed = feed_schedule([0.03], ["sphere"], rate=1.0, region=((L / 2, L / 2),) * 3, velocity=(U, 0.0, 0.0))
+    dcfg = dem.DEMConfig(n_stones=1, capacity=clumps.capacity, lo=(0, 0, 0), hi=(L, L, L), cell=L / 2, skin=0.002,
+                         max_neighbors=0)
+    per, fs = ("periodic",) * 2, ("free_slip",) * 2
+    cfg = sj.Config(shape=(n, n, n), boundaries=(per, per, fs), stones=dcfg,
+                    coupling=coupling.Coupling(subcells=2, force=force, window=coupling.window_for(clumps, dx)))
+    dp = dem.DEMParams(contact=ct.contact_params(), clumps=feed.hidden(clumps), gravity=jnp.zeros(3))
+    params = sj.make_params(cfg, dx=dx, dt=dt, rho=1000.0, mu=1e-3, rho_s=2650.0, gravity=(0.0, 0.0, 0.0), stones=dp)
+    ds = dem.init_state(dcfg, dp, rigid.init_body(feed.x, q=feed.q))
+    state = init_state(cfg, params, velocity=lambda x, y, z: (U + 0 * x, 0 * y, 0 * z), stones=ds)
+    return cfg, params, state, feed
+
+
+@pytest.mark.parametrize("force", ["exchange", "balanced"])
+def test_a_stone_fed_into_water_at_its_velocity_feels_no_force(force):
+    """A sphere fed at U into water moving uniformly at U feels nothing: ``Feed.apply_coupled``
+    makes the state's solid fraction that of the stones in play, so the exchange force's
+    covered water (a^n - a^{n-1}) is the stone's motion alone, and drops what the balanced
+    force owed the water for it. Fed in the stones' state alone (``Feed.apply``), the first
+    step took the water inside the stone for water it covered in one step: rho V U / dt on
+    the stone, which the balanced force then handed back to the water around it (the jets of
+    the fed channel, ``Feed.apply_coupled``)."""
+    from stonejax.step import make_step
+    U, rho, dt = 0.5, 1000.0, 2e-3
+    cfg, params, state, feed = _fed_water(force, U=U, dt=dt)
+    V = float(params.stones.clumps.volume[0])
+    scale = rho * V * U / dt                         # [N], 3.5 N here
+    step = jax.jit(make_step(cfg))
+    assert float(jnp.sum(state.a)) == 0.0
+    if force == "balanced":                          # left over from before, for a stone that comes
+        state = dataclasses.replace(state, force_return=tuple(jnp.ones_like(r) for r in state.force_return))
+    p, s = feed.apply_coupled(cfg, params, state, 0.0)
+    assert float(jnp.sum(s.a)) * float(params.dx) ** 3 == pytest.approx(V, rel=1e-12)
+    if force == "balanced":
+        assert float(jnp.max(jnp.abs(s.force_return[0]))) == 0.0
+    for _ in range(3):
+        s = step(s, p)
+        exchange = s.fluid_force[0][0] + (s.force_return[0][0] if force == "balanced" else 0.0)
+        assert float(jnp.max(jnp.abs(exchange))) < 1e-9 * scale
+    assert float(jnp.max(jnp.abs(s.u[0] - U))) < 1e-9 * U
+    # the stones' state fed alone: the water inside the stone counts as covered at once
+    cfg, params, state, feed = _fed_water(force, U=U, dt=dt)
+    dp, ds = feed.apply(cfg.stones, params.stones, state.stones, 0.0)
+    s = step(dataclasses.replace(state, stones=ds), dataclasses.replace(params, stones=dp))
+    exchange = s.fluid_force[0][0] + (s.force_return[0][0] if force == "balanced" else 0.0)
+    assert float(exchange[0]) == pytest.approx(scale, rel=0.05)
+
+
+def test_fed_channel_window_holds_its_largest_stone():
+    """The fed channel's stones start masked out, and the window is sized from the stones it
+    will feed, not the masked ones (which hold no sphere: a window of 5 cells, the margins
+    alone, against the 11 that the two 105 mm stones here need at 0.03 m cells, and the 18 of
+    the channel's rods at 0.02 m); a window too small for the stones being fed is refused
+    before any step."""
+    from stonejax import coupling
+    from stonejax.scenes import files
+    overrides = ("channel.length=1.5", "channel.dx=0.03", "channel.width=0.3", "feed.mass=3.0", "feed.time=0.1",
+                 "feed.x_max=0.6", "feed.grain_sizes=[[0.105, 1.0]]")
+    cfg, params, state, run = files.load("stone_cloud", dtype=jnp.float32, overrides=overrides)
+    feed, clumps = run["feed"], params.stones.clumps
+    every = dataclasses.replace(clumps, mask=jnp.asarray(feed.masks))
+    assert coupling.window_for(clumps, 0.03) == 5                          # all masked at the start
+    assert cfg.coupling.window == coupling.window_for(every, 0.03) == 11
+    small = dataclasses.replace(cfg, coupling=dataclasses.replace(cfg.coupling, window=5))
+    with pytest.raises(ValueError, match=r"Coupling.window = 5: the stones fed by t = 0 s need a window of at least"):
+        feed.apply_coupled(small, params, state, 0.0)

@@ -226,16 +226,18 @@ def channel_reach(*, length: float = 2.0, width: float = 0.3, dx: float = 0.02, 
     dp = dem.DEMParams(contact=ct.contact_params(E=E, h=h, mu=mu, dtype=dtype), clumps=clumps,
                        gravity=jnp.asarray(g, dtype), bed=table)
     body = rigid.init_body(x0, q=q0, dtype=dtype)
+    # fed stones start masked out: ``stones`` then returns the unmasked clumps fourth, which
+    # set the window (the masked ones hold no sphere) and the substeps
+    every = clumps if stones is None or len(placed) < 4 else placed[3]
     side = ("free_slip", "free_slip")
     along = ("inflow", "outflow") if open_ends else ("periodic", "periodic")
     up = "free_slip" if top == "lid" else "outflow"
     cfg = Config(shape=(nx, ny, nz), boundaries=(along, side, ("no_slip", up)),
                  free_surface=True, les=True, mixing_length=bed_law == "log", stones=dcfg,
-                 coupling=coupling.Coupling(subcells=subcells, window=coupling.window_for(clumps, dx), force=force))
+                 coupling=coupling.Coupling(subcells=subcells, window=coupling.window_for(every, dx), force=force))
     dt = cfl * dx / (velocity or 2.0 * u_mean)
-    # the substeps for every stone in play at once (fed stones start masked out: ``stones``
-    # then returns the unmasked clumps fourth)
-    dp_all = dp if stones is None or len(placed) < 4 else dataclasses.replace(dp, clumps=placed[3])
+    # the substeps for every stone in play at once
+    dp_all = dataclasses.replace(dp, clumps=every)
     cfg = dataclasses.replace(cfg, stones=dataclasses.replace(cfg.stones, n_sub=dem.substeps_for(cfg.stones, dp_all, dt)))
     # the list capacities fitted on the final DEM config (the fluid's walls, n_sub): the
     # start's lists below then reuse the fitting's compiled program

@@ -15,7 +15,9 @@ chunks of steps the host
 
 Pieces: ``stones_from_distribution`` (diameters and shapes drawn from a grain-size table of
 equal-volume diameter and mass fraction, to a total mass, with a seed), ``feed_schedule``
-(insertion times and poses in a region), and ``Feed.apply`` (the host update).
+(insertion times and poses in a region), and ``Feed.apply`` (the host update of the stones;
+``Feed.apply_coupled`` of a run with water, which also makes the solid fraction (4) that of
+the stones in play).
 """
 from __future__ import annotations
 
@@ -168,6 +170,33 @@ class Feed:
         nbr = dataclasses.replace(state.nbr, x_build=jnp.full_like(state.nbr.x_build, jnp.inf))
         params = dataclasses.replace(params, clumps=dataclasses.replace(c, mask=jnp.asarray(mask)))
         return params, dataclasses.replace(state, body=body, nbr=nbr)
+
+    def apply_coupled(self, config, params, state, t: float):
+        """``apply`` on a coupled run (``Config``, ``Params``, ``State``): with any stone fed or
+        retired, the state's solid fraction is made that of the stones now in play, and the
+        force owed to the water by the balanced force (``State.force_return``) is dropped for
+        the stones that came or went. Without it the step after a feed takes the water inside
+        a new stone for water that the stone covered in one step (the exchange force's a^n -
+        a^{n-1}, ``coupling.exchange_force``) and hands that momentum back to the water around
+        it: a jet of 6 m/s beside a 75 mm stone fed at 2.3 m/s into the channel at 0.02 m
+        cells, 20 m/s within 30 steps of another."""
+        dem_params, dem_state = self.apply(config.stones, params.stones, state.stones, t)
+        if dem_state is state.stones:
+            return params, state
+        before, after = (np.asarray(p.clumps.mask).any(axis=1) for p in (params.stones, dem_params))
+        from ..coupling import window_for
+        need = window_for(dem_params.clumps, float(params.dx))
+        if config.coupling.window < need:
+            raise ValueError(f"Coupling.window = {config.coupling.window}: the stones fed by t = {t:.4g} s need a "
+                             f"window of at least {need} cells at dx = {float(params.dx):g} m (coupling.window_for "
+                             f"of the unmasked clumps)")
+        from ..state import stone_solid
+        a = stone_solid(config, dem_state.body, dem_params.clumps, params.dx, params.bed_fraction)
+        came_or_went = jnp.asarray((before != after)[:, None])
+        owed = (None if state.force_return is None else
+                tuple(jnp.where(came_or_went, 0.0, r).astype(r.dtype) for r in state.force_return))
+        return (dataclasses.replace(params, stones=dem_params),
+                dataclasses.replace(state, stones=dem_state, a=a.astype(state.a.dtype), force_return=owed))
 
     def _site_free(self, config, params, mask, others, k) -> bool:
         """Whether stone k at its insertion pose clears every sphere in play (``others``
