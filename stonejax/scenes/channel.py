@@ -462,8 +462,8 @@ def fed_channel(*, feed_mass: float = 360.0, feed_time: float = 4.0, feed_start:
     The top is open by default (``top``): under a lid the air that the water drags
     downstream would have to return upstream over it, a jet over the whole channel that
     outruns the water (README, the paper's channel).
-    Returns (reach, feed); every stone starts masked out, and ``feed.apply`` between chunks
-    of steps puts them in play (``stonejax run`` does)."""
+    Returns (reach, feed); every stone starts masked out, and ``feed.apply_coupled`` between
+    chunks of steps puts them in play (``stonejax run`` does)."""
     from ..stones.feed import feed_schedule, stones_from_distribution
 
     rho_s = reach.get("rho_s", 2650.0)

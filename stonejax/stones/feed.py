@@ -127,7 +127,8 @@ class Feed:
         """(params, state) with the stones due by ``t`` fed where their site is free and those
         past the outlet retired (host; ``params``/``state`` a ``DEMParams``/``DEMState``).
         The DEM substeps must be chosen with every stone's mask on (``dem.substeps_for`` of
-        the unmasked clumps): masked stones do not count in the critical step."""
+        the unmasked clumps): masked stones do not count in the critical step. A run with
+        water takes ``apply_coupled``."""
         c = params.clumps
         mask = np.array(c.mask)
         body = state.body
