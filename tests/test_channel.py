@@ -172,3 +172,39 @@ def test_open_top_lets_the_air_in_where_a_lid_drives_a_return_jet():
 def test_channel_top_must_be_lid_or_open():
     with pytest.raises(ValueError, match="top = 'roof'"):
         channel_reach(length=0.4, top="roof")
+
+
+@pytest.mark.slow              # a 2 m fed channel with 18-cell windows, 100 steps: about 2 minutes
+def test_fed_channel_at_the_paper_s_feed_rate_keeps_its_water_at_the_stream_s_speed():
+    """The paper's feed rate per unit width (90 kg/s per metre: 27 kg/s into 0.3 m) at 0.02 m
+    cells, fed over the channel's first metre between chunks of 10 steps, as ``stonejax run``
+    does (``Feed.apply_coupled``): over 100 steps at the scene's time step no error bit is
+    set and the water stays below 1.5 times its fastest at the start (the 1/7-power profile's
+    2.44 m/s at the surface). With the faults fixed
+    in ``Feed.apply_coupled``, ``coupling.exchange_force`` and the window of
+    ``channel.fed_channel`` (the window sized from the masked stones, the covered water given
+    to every window that held it, the solid fraction not refreshed after a feed), this run's
+    water reached 4.3 m/s by step 20 and 6.0 m/s with the CFL bit by step 100; with them,
+    2.56 m/s and no bit (13 stones fed)."""
+    import jax
+    import jax.numpy as jnp
+
+    from stonejax.scenes import files
+    from stonejax.step import make_step
+    overrides = ("channel.length=2.0", "channel.dx=0.02", "channel.width=0.3", "feed.mass=27.0", "feed.time=1.0",
+                 "feed.x_max=1.0")
+    cfg, params, state, run = files.load("stone_cloud", dtype=jnp.float32, overrides=overrides)
+    feed = run["feed"]
+    ten = jax.jit(lambda s, p: jax.lax.fori_loop(0, 10, lambda i, s: make_step(cfg)(s, p), s))
+    start = max(float(jnp.max(jnp.abs(c))) for c in state.u)
+    fastest = 0.0
+    for _ in range(10):
+        params, state = feed.apply_coupled(cfg, params, state, float(state.t))
+        state = ten(state, params)
+        fastest = max(fastest, max(float(jnp.max(jnp.abs(c))) for c in state.u))
+    fed = int(np.sum(~np.isnan(feed.fed_at)))
+    print(f"\n{fed} stones fed by t = {float(state.t):.3f} s; the water's largest speed {fastest:.2f} m/s "
+          f"(at the start {start:.2f} m/s); error bits {int(state.errors)}")
+    assert fed >= 10
+    assert int(state.errors) == 0
+    assert fastest < 1.5 * start
