@@ -164,6 +164,19 @@ def _momentum(params, st):
     return np.asarray(water) + np.asarray(stone)
 
 
+def _momentum_drift(cfg, params, st, n):
+    """(jitted step, the start's momentum, the state after n steps, the largest drift of the
+    momentum over them in units of the first stone's at 0.1 m/s)."""
+    step = jax.jit(make_step(cfg))
+    p0 = _momentum(params, st)
+    scale = float(params.stones.clumps.mass[0]) * 0.1
+    worst = 0.0
+    for _ in range(n):
+        st = step(st, params)
+        worst = max(worst, float(np.max(np.abs(_momentum(params, st) - p0))) / scale)
+    return step, p0, st, worst
+
+
 @pytest.mark.parametrize("rho_s, merge", [(2000.0, 0.0), (1000.0, 0.0), (2000.0, 0.15)])
 def test_water_plus_stone_momentum_is_conserved(rho_s, merge):
     """With the exchange force the step moves momentum between water and stone and creates
@@ -171,13 +184,8 @@ def test_water_plus_stone_momentum_is_conserved(rho_s, merge):
     stays at its start to round-off every step, with the merge (5) and with the relaxed merge
     (the volume integral (10) creates 40 % in 60 steps here, README)."""
     cfg, params, st = _periodic_scene(rho_s, (0.1, 0.03, -0.02), gravity=G, merge=merge, mu=0.5 if merge else 1e-2)
-    step = jax.jit(make_step(cfg))
-    p0 = _momentum(params, st)
+    step, p0, st, worst = _momentum_drift(cfg, params, st, 40)
     scale = float(params.stones.clumps.mass[0]) * 0.1
-    worst = 0.0
-    for _ in range(40):
-        st = step(st, params)
-        worst = max(worst, float(np.max(np.abs(_momentum(params, st) - p0))) / scale)
     assert int(st.errors) == 0
     assert float(jnp.abs(st.stones.body.v[0, 0])) < 0.09             # the stone did give momentum away
     assert worst < 1e-12
@@ -206,13 +214,7 @@ def test_momentum_is_conserved_where_windows_overlap_and_hold_a_stone_out_of_pla
     x0 = [[L / 2 - 0.018, L / 2, L / 2], [L / 2 + 0.018, L / 2 + 0.003, L / 2], [L / 2, L / 2 + 0.04, L / 2]]
     v0 = [[0.1, 0.03, 0.0], [0.1, -0.03, 0.0], [0.0, 0.0, 0.0]]
     cfg, params, st = _periodic_scene(2000.0, v0, x0=x0, in_play=[True, True, False], gravity=G)
-    step = jax.jit(make_step(cfg))
-    p0 = _momentum(params, st)
-    scale = float(params.stones.clumps.mass[0]) * 0.1
-    worst = 0.0
-    for _ in range(30):
-        st = step(st, params)
-        worst = max(worst, float(np.max(np.abs(_momentum(params, st) - p0))) / scale)
+    _, _, st, worst = _momentum_drift(cfg, params, st, 30)
     assert int(st.errors) == 0
     assert float(st.stones.body.v[0, 0]) < 0.099                    # the moving stones gave momentum away
     assert float(jnp.max(jnp.abs(st.fluid_force[0][2]))) == 0.0     # and the one out of play got none
