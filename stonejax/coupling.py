@@ -550,8 +550,8 @@ def exchange_force(config, body, windows, faces, u_old, u_star, u_new, rho_s, rh
     counted twice and a stone out of play (s = 0) takes none. Counted once per window, the
     water that a passing stone covered in a neighbour's window went to both, and the balanced
     force handed that twice-counted momentum back to the water: in a fed channel at 0.02 m cells,
-    where the stones waiting for their turn sit in the insertion region, jets of 10 m/s formed
-    beside stones moving with the water. With the relaxed merge (``merged`` = the blended velocity and
+    where the stones waiting for their turn sit in the insertion region, jets of 6 to 13 m/s
+    formed beside stones moving with the water. With the relaxed merge (``merged`` = the blended velocity and
     the share q of ``blend``) the first term is a rho_s ((u^{n+1} - u_blend) + q (u* - u_s)):
     the projection's change plus the impulse the merge took from the stone's share."""
     origin = windows[0]

@@ -178,9 +178,9 @@ class Feed:
         force owed to the water by the balanced force (``State.force_return``) is dropped for
         the stones that came or went. Without it the step after a feed takes the water inside
         a new stone for water that the stone covered in one step (the exchange force's a^n -
-        a^{n-1}, ``coupling.exchange_force``) and hands that momentum back to the water around
-        it: a jet of 6 m/s beside a 75 mm stone fed at 2.3 m/s into the channel at 0.02 m
-        cells, 20 m/s within 30 steps of another."""
+        a^{n-1}, ``coupling.exchange_force``), rho V u / dt, and hands that momentum back to
+        the water around it: in the fed channel at 0.02 m cells the water beside a 75 mm stone
+        fed at 2.3 m/s ran at 6.5 m/s two steps later."""
         dem_params, dem_state = self.apply(config.stones, params.stones, state.stones, t)
         if dem_state is state.stones:
             return params, state
