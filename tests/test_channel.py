@@ -186,21 +186,21 @@ def test_fed_channel_at_the_paper_s_feed_rate_keeps_its_water_at_the_stream_s_sp
     to every window that held it, the solid fraction not refreshed after a feed), this run's
     water reached 4.3 m/s by step 20 and 6.0 m/s with the CFL bit by step 100; with them,
     2.56 m/s and no bit (13 stones fed)."""
-    import jax
     import jax.numpy as jnp
 
+    from stonejax.rollout import rollout
     from stonejax.scenes import files
     from stonejax.step import make_step
     overrides = ("channel.length=2.0", "channel.dx=0.02", "channel.width=0.3", "feed.mass=27.0", "feed.time=1.0",
                  "feed.x_max=1.0")
     cfg, params, state, run = files.load("stone_cloud", dtype=jnp.float32, overrides=overrides)
     feed = run["feed"]
-    ten = jax.jit(lambda s, p: jax.lax.fori_loop(0, 10, lambda i, s: make_step(cfg)(s, p), s))
+    step = make_step(cfg)
     start = max(float(jnp.max(jnp.abs(c))) for c in state.u)
     fastest = 0.0
     for _ in range(10):
         params, state = feed.apply_coupled(cfg, params, state, float(state.t))
-        state = ten(state, params)
+        state = rollout(step, state, params, 10, chunk=10)       # raises on any error bit
         fastest = max(fastest, max(float(jnp.max(jnp.abs(c))) for c in state.u))
     fed = int(np.sum(~np.isnan(feed.fed_at)))
     print(f"\n{fed} stones fed by t = {float(state.t):.3f} s; the water's largest speed {fastest:.2f} m/s "
