@@ -13,7 +13,13 @@ chi over its sub-cells. Only cells near a stone are visited: each stone owns a c
 of ``Coupling.window`` cells per axis around its centre (its bounding sphere plus two cells,
 room for the viscous shell below),
 evaluated as one dense block and added into the grid, so a stone costs window^3 n^3 sphere
-distances whatever the size of the domain.
+distances whatever the size of the domain. Stones of different sizes take windows of their
+own sizes: ``Coupling.window_groups`` splits the stones, in their order, into runs with one
+window each (``window_groups_for`` picks the runs of least total window volume; the scenes
+put their stones in ``reach_order``), each run one batch of blocks (``Window``). For the
+channel's grain-size mix (45-105 mm stones of four shapes, the 105 mm blade the largest) four
+groups hold 1/3.9 of the cells of one window sized for the blade at 0.02 m cells and 1/4.7 at
+0.01 m.
 
 Faces. The solid fraction of a face is the mean of its two cells (per stone, inside the
 window), and the solid momentum on a face is a_f u_s with u_s = v_G + omega x r (7) at the
@@ -76,6 +82,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -96,6 +103,9 @@ class Coupling:
     below this fraction of the water's sets the LIGHT_STONE error bit. ``force`` chooses the
     fluid force (module docstring); with "balanced", ``return_region`` ("window", default, or
     "shell") is where the water's excess goes back and ``return_torque`` whether its torque does.
+    ``window_groups``: () for one window for all stones, or (stones, cells) pairs over
+    consecutive runs of the stones, which must add up to the run's stones, with ``window`` their
+    largest (``window_groups_for``).
 
     The limit is measured (README): the fluid force is explicit in the stone's update, so
     the first step after release has no added mass (its acceleration errs by rho_w / (2 rho_s));
@@ -111,6 +121,7 @@ class Coupling:
     return_region: str = "window"
     merge_viscous: float = 0.0
     max_merge_cells: float = 3.0
+    window_groups: tuple = ()
 
     def __post_init__(self):
         for name, low in (("subcells", 1), ("window", 2)):
@@ -130,17 +141,124 @@ class Coupling:
             raise ValueError(f"Coupling.return_region = {self.return_region!r}: must be one of {RETURN_REGIONS}")
         if self.force not in FORCES:
             raise ValueError(f"Coupling.force = {self.force!r}: must be one of {FORCES}")
+        groups = self.window_groups
+        pair = lambda g: (isinstance(g, tuple) and len(g) == 2
+                          and all(isinstance(v, (int, np.integer)) and not isinstance(v, bool) for v in g))
+        if not (isinstance(groups, tuple) and all(pair(g) and g[0] >= 0 and g[1] >= 2 for g in groups)):
+            raise ValueError(f"Coupling.window_groups = {groups!r}: must be a tuple of (stones, cells) pairs of "
+                             f"integers, stones >= 0 and cells >= 2")
+        if groups and max(w for _, w in groups) != self.window:
+            raise ValueError(f"Coupling.window = {self.window}: with window_groups = {groups!r} it must be their "
+                             f"largest window, {max(w for _, w in groups)}")
         if self.force in ("exchange", "balanced") and self.viscous_shell < 1:
             raise ValueError(f"Coupling.viscous_shell = {self.viscous_shell!r}: the {self.force} force shares the water "
                              f"a stone covers or leaves in a step among the stones by their shells, which must reach "
                              f"the faces it leaves: >= 1 cell")
 
 
+def window_needs(clumps, dx, margin: int = 2) -> np.ndarray:
+    """Per stone, the cells per axis of a window that holds it wherever it sits: its bounding
+    sphere about the centre of gravity, plus ``margin`` cells on each side (B,) [-]; a stone
+    with every sphere masked out needs the margins alone. A reach within 1e-3 cells above a
+    whole number of cells counts as that number, so that the float32 round-off of dx or of the
+    radii does not add a cell."""
+    reach = np.max(np.where(np.asarray(clumps.mask),
+                            np.linalg.norm(np.asarray(clumps.centres, float), axis=-1) + np.asarray(clumps.radii, float),
+                            0.0), axis=-1)
+    return np.ceil(2 * reach / float(dx) - 1e-3).astype(int) + 1 + 2 * margin
+
+
 def window_for(clumps, dx, margin: int = 2) -> int:
-    """Cells per axis of a window that holds every stone of ``clumps`` wherever it sits: its
-    bounding sphere about the centre of gravity, plus ``margin`` cells on each side [-]."""
-    reach = float(jnp.max(jnp.where(clumps.mask, jnp.linalg.norm(clumps.centres, axis=-1) + clumps.radii, 0.0)))
-    return math.ceil(2 * reach / float(dx)) + 1 + 2 * margin
+    """Cells per axis of one window that holds every stone of ``clumps`` (``window_needs``)."""
+    return int(np.max(window_needs(clumps, dx, margin)))
+
+
+def reach_order(clumps) -> np.ndarray:
+    """The stones' indices by their bounding sphere, smallest first (a stable sort): stones
+    in this order fall into few window groups (``window_groups_for``)."""
+    reach = np.max(np.where(np.asarray(clumps.mask),
+                            np.linalg.norm(np.asarray(clumps.centres, float), axis=-1) + np.asarray(clumps.radii, float),
+                            0.0), axis=-1)
+    return np.argsort(reach, kind="stable")
+
+
+def window_groups_for(clumps, dx, most: int = 4, margin: int = 2, gain: float = 0.05) -> tuple:
+    """``Coupling.window_groups`` for ``clumps``: at most ``most`` runs of consecutive stones,
+    each with the window its largest stone needs (``window_needs``), chosen to least total
+    window volume sum n_g w_g^3 (a stone's cost in the coupling, module docstring); of those,
+    the fewest groups within ``gain`` of the least (each group is one more batch of blocks).
+    The stones should lie in ``reach_order``: a run then holds stones of like size. One group
+    is returned as () (``Coupling.window`` for all)."""
+    need = window_needs(clumps, dx, margin)
+    # runs of equal need: a group boundary only falls between runs
+    cut = np.flatnonzero(np.diff(need)) + 1
+    starts = np.concatenate([[0], cut])
+    counts = np.diff(np.concatenate([starts, [need.size]]))
+    top = need[starts]
+    r = len(starts)
+    # cost[i, j]: stones of runs i..j in one group
+    cost = np.full((r, r), np.inf)
+    for i in range(r):
+        w = np.maximum.accumulate(top[i:])
+        cost[i, i:] = np.cumsum(counts[i:]) * w.astype(float) ** 3
+    best, split = [cost[0]], [np.full(r, -1)]      # best[k][j]: runs 0..j in at most k + 1 groups
+    for _ in range(1, max(1, most)):
+        prev = best[-1]
+        cur, arg = prev.copy(), np.full(r, -1)
+        for j in range(1, r):
+            tot = prev[:j] + cost[1:j + 1, j]          # the last group: runs i + 1 .. j
+            i = int(np.argmin(tot))
+            if tot[i] < cur[j]:
+                cur[j], arg[j] = tot[i], i
+        best.append(cur)
+        split.append(arg)
+    least = min(b[-1] for b in best)
+    k = next(k for k, b in enumerate(best) if b[-1] <= (1 + gain) * least)
+    if k == 0:
+        return ()
+    bounds, j = [], r - 1
+    for level in range(k, 0, -1):
+        i = split[level][j]
+        if i < 0:                         # fewer groups suffice at this level
+            continue
+        bounds.append(i + 1)
+        j = i
+    edges = [0] + [int(starts[b]) for b in sorted(bounds)] + [need.size]
+    return tuple((edges[g + 1] - edges[g], int(need[edges[g]:edges[g + 1]].max()))
+                 for g in range(len(edges) - 1))
+
+
+def window_spans(coupling: Coupling, n: int) -> tuple:
+    """(start, stop, cells) of each window group over ``n`` stones: ``Coupling.window_groups``,
+    or one group of ``Coupling.window`` (empty groups left out)."""
+    if not coupling.window_groups:
+        return ((0, n, coupling.window),)
+    total = sum(k for k, _ in coupling.window_groups)
+    if total != n:
+        raise ValueError(f"Coupling.window_groups = {coupling.window_groups}: hold {total} stones; the run has {n}")
+    out, start = [], 0
+    for k, w in coupling.window_groups:
+        if k:
+            out.append((start, start + k, w))
+        start += k
+    return tuple(out)
+
+
+def check_windows(coupling: Coupling, clumps, dx) -> str | None:
+    """Why the windows cannot hold ``clumps`` at ``dx`` (a sentence naming the field and the
+    cells needed), or None."""
+    need = window_needs(clumps, dx)
+    spans = window_spans(coupling, need.size)
+    for start, stop, w in spans:
+        top = int(need[start:stop].max())
+        if w < top:
+            k = start + int(np.argmax(need[start:stop]))
+            if len(spans) == 1 and not coupling.window_groups:
+                return (f"Coupling.window = {w}: the largest stone needs a window of at least {top} cells at "
+                        f"dx = {float(dx):g} m (coupling.window_for)")
+            return (f"Coupling.window_groups = {coupling.window_groups}: stone {k} needs a window of {top} cells "
+                    f"at dx = {float(dx):g} m and its group's is {w} (coupling.window_groups_for)")
+    return None
 
 
 def _origin(x, dx, w):
@@ -206,68 +324,94 @@ def bed_fraction(config, coupling: Coupling, centres, radii, dx, chunk: int = 40
     return chi.reshape(nx, n, ny, n, nz, n).mean(axis=(1, 3, 5))
 
 
-def stone_windows(coupling: Coupling, body, clumps, dx):
-    """Per stone: window origins (B, 3) int32, the cell solid fractions (B, w, w, w), and
-    the fractions of the stone grown by ``Coupling.viscous_shell`` cells (the weight of the
-    viscous force, module docstring)."""
-    w, n = coupling.window, coupling.subcells
-    centres = sphere_positions(body, clumps.centres)           # (B, S, 3)
-    origin = _origin(body.x, dx, w)                            # (B, 3)
-    sub = (jnp.arange(w * n) + 0.5) / n                        # sub-cell centres in cells
+class Window(NamedTuple):
+    """One window group's blocks: its stones ``start:stop`` (static), their window origins
+    (B_g, 3) int32, the cell solid fractions (B_g, w, w, w) and the fractions of each stone
+    grown by ``Coupling.viscous_shell`` cells (the weight of the viscous force, module
+    docstring)."""
+
+    start: int
+    stop: int
+    origin: jax.Array
+    cells: jax.Array
+    shell: jax.Array
+
+
+def _part(tree, g):
+    """The stones of window group ``g`` of a per-stone pytree (``Body``, ``Clump``, (B, ...) arrays)."""
+    return jax.tree_util.tree_map(lambda v: v[g.start:g.stop], tree)
+
+
+def stone_windows(coupling: Coupling, body, clumps, dx) -> tuple:
+    """The ``Window`` of each window group (``window_spans``), in the order of the stones."""
+    n = coupling.subcells
     h = dx / n
+    out = []
+    for start, stop, w in window_spans(coupling, body.x.shape[0]):
+        span = Window(start, stop, None, None, None)
+        b, c = _part(body, span), _part(clumps, span)
+        centres = sphere_positions(b, c.centres)                    # (B_g, S, 3)
+        origin = _origin(b.x, dx, w)                               # (B_g, 3)
+        sub = (jnp.arange(w * n) + 0.5) / n                        # sub-cell centres in cells
 
-    def one(o, c, r, m, volume):
-        # the smooth indicator chi = S(clip(1/2 - phi / h, 0, 1)) of the union of spheres at
-        # the sub-cell centres: the smoothstep S(t) = 3 t^2 - 2 t^3 is continuous with its first
-        # derivative, so a is C1 in the pose (a linear ramp has kinks wherever a sub-cell centre
-        # enters or leaves it, and a finite difference across one differs from the gradient)
-        phi = _distance([(o[a] + sub) * dx for a in range(3)], c, r, m)     # (wn, wn, wn)
-        a = _ramp(phi, h).reshape(w, n, w, n, w, n).mean(axis=(1, 3, 5))
-        # the stone's own volume exactly (the one its mass and buoyancy must share): the
-        # interface cells take a + lam a (1 - a), which keeps a in [0, 1] and smooth in the pose
-        edge = jnp.sum(a * (1.0 - a))
-        lam = (volume / dx ** 3 - jnp.sum(a)) / jnp.where(edge > 0, edge, 1.0)
-        a = a + jnp.clip(lam, -1.0, 1.0) * a * (1.0 - a)
-        if coupling.viscous_shell == 0:
-            return a, a
-        grown = _ramp(phi - coupling.viscous_shell * dx, h)
-        return a, grown.reshape(w, n, w, n, w, n).mean(axis=(1, 3, 5))
+        def one(o, c, r, m, volume, w=w, sub=sub):
+            # the smooth indicator chi = S(clip(1/2 - phi / h, 0, 1)) of the union of spheres at
+            # the sub-cell centres: the smoothstep S(t) = 3 t^2 - 2 t^3 is continuous with its first
+            # derivative, so a is C1 in the pose (a linear ramp has kinks wherever a sub-cell centre
+            # enters or leaves it, and a finite difference across one differs from the gradient)
+            phi = _distance([(o[a] + sub) * dx for a in range(3)], c, r, m)     # (wn, wn, wn)
+            a = _ramp(phi, h).reshape(w, n, w, n, w, n).mean(axis=(1, 3, 5))
+            # the stone's own volume exactly (the one its mass and buoyancy must share): the
+            # interface cells take a + lam a (1 - a), which keeps a in [0, 1] and smooth in the pose
+            edge = jnp.sum(a * (1.0 - a))
+            lam = (volume / dx ** 3 - jnp.sum(a)) / jnp.where(edge > 0, edge, 1.0)
+            a = a + jnp.clip(lam, -1.0, 1.0) * a * (1.0 - a)
+            if coupling.viscous_shell == 0:
+                return a, a
+            grown = _ramp(phi - coupling.viscous_shell * dx, h)
+            return a, grown.reshape(w, n, w, n, w, n).mean(axis=(1, 3, 5))
 
-    cells, shell = jax.vmap(one)(origin, centres, clumps.radii, clumps.mask, clumps.volume)
-    return origin, cells, shell
+        cells, shell = jax.vmap(one)(origin, centres, c.radii, c.mask, c.volume)
+        out.append(Window(start, stop, origin, cells, shell))
+    return tuple(out)
 
 
-def _scatter(field_shape, kinds, origin, block):
-    """Add per-stone blocks (B, wx, wy, wz) at ``origin`` (B, 3) into a zero array of
-    ``field_shape``: periodic axes wrap, bounded axes drop what falls outside."""
-    b = block.shape[0]
-    idx = []
-    for a in range(3):
-        i = origin[:, a][:, None] + jnp.arange(block.shape[1 + a])[None, :]      # (B, wa)
-        n = field_shape[a]
-        if kinds[a][0] == PERIODIC:
-            i = jnp.mod(i, n)
-        else:
-            i = jnp.where((i >= 0) & (i < n), i, n)                              # n: dropped
-        idx.append(i)
-    ii = idx[0][:, :, None, None]
-    jj = idx[1][:, None, :, None]
-    kk = idx[2][:, None, None, :]
-    full = jnp.broadcast_shapes(ii.shape, jj.shape, kk.shape)
-    ii, jj, kk = (jnp.broadcast_to(v, full) for v in (ii, jj, kk))
-    out = jnp.zeros(field_shape, block.dtype)
-    return out.at[ii.reshape(b, -1), jj.reshape(b, -1), kk.reshape(b, -1)].add(block.reshape(b, -1), mode="drop")
+def _scatter(field_shape, kinds, parts):
+    """Add per-stone blocks into a zero array of ``field_shape``: ``parts`` a sequence of
+    (origin (B, 3), block (B, wx, wy, wz)), one per window group, in one scatter; periodic
+    axes wrap, bounded axes drop what falls outside."""
+    flat = [[], [], [], []]
+    for origin, block in parts:
+        b = block.shape[0]
+        idx = []
+        for a in range(3):
+            i = origin[:, a][:, None] + jnp.arange(block.shape[1 + a])[None, :]      # (B, wa)
+            n = field_shape[a]
+            if kinds[a][0] == PERIODIC:
+                i = jnp.mod(i, n)
+            else:
+                i = jnp.where((i >= 0) & (i < n), i, n)                              # n: dropped
+            idx.append(i)
+        ii = idx[0][:, :, None, None]
+        jj = idx[1][:, None, :, None]
+        kk = idx[2][:, None, None, :]
+        full = jnp.broadcast_shapes(ii.shape, jj.shape, kk.shape)
+        for f, v in zip(flat, (ii, jj, kk)):
+            f.append(jnp.broadcast_to(v, full).reshape(b, -1))
+        flat[3].append(block.reshape(b, -1))
+    ii, jj, kk, vals = (v[0] if len(v) == 1 else jnp.concatenate([x.reshape(-1) for x in v]) for v in flat)
+    out = jnp.zeros(field_shape, vals.dtype)
+    return out.at[ii, jj, kk].add(vals, mode="drop")
 
 
 def solid_fraction(config, coupling: Coupling, body, clumps, dx, bed=None):
     """The cell solid fraction a of all stones and of the bed's cell fraction ``bed`` (clipped
-    to 1 where they overlap) and the per-stone windows (origin, cell fractions, grown-stone
-    fractions) of ``stone_windows``."""
-    origin, cells, shell = stone_windows(coupling, body, clumps, dx)
-    a = _scatter(config.shape, config.boundaries, origin, cells)
+    to 1 where they overlap) and the ``Window`` of each window group (``stone_windows``)."""
+    windows = stone_windows(coupling, body, clumps, dx)
+    a = _scatter(config.shape, config.boundaries, [(g.origin, g.cells) for g in windows])
     if bed is not None:
         a = a + bed
-    return jnp.minimum(a, 1.0), (origin, cells, shell)
+    return jnp.minimum(a, 1.0), windows
 
 
 def _face_blocks(cells, comp):
@@ -298,21 +442,25 @@ def _face_positions(origin, shape, comp, dx):
 
 def face_terms(config, body, windows, dx):
     """Per component c: the face solid fraction a_f and the solid momentum a_f u_s,c summed
-    over stones on the stored faces, and the per-stone face blocks with their positions (for
-    the force integral). Face j of a window along c is the lower face of cell origin + j,
+    over stones on the stored faces, and per window group (``Window``) the stones' face blocks,
+    their positions and the grown stones' face blocks (for the force integral): (a_f, mom,
+    ((blocks, xf, shell), ...)). Face j of a window along c is the lower face of cell origin + j,
     which is the stored face index origin + j."""
-    origin, cells, shell = windows
-    w_world = quat_rotate(body.q, body.omega)                  # (B, 3)
     out = []
     for c in range(3):
-        blocks = _face_blocks(cells, c)                        # (B, ...)
-        xf = _face_positions(origin, blocks.shape[1:], c, dx)
-        r = xf - body.x[:, None, None, None, :]
-        us = body.v[:, c][:, None, None, None] + jnp.cross(w_world[:, None, None, None, :], r)[..., c]
+        per, solid, moving = [], [], []
+        for g in windows:
+            b = _part(body, g)
+            w_world = quat_rotate(b.q, b.omega)                    # (B_g, 3)
+            blocks = _face_blocks(g.cells, c)                      # (B_g, ...)
+            xf = _face_positions(g.origin, blocks.shape[1:], c, dx)
+            r = xf - b.x[:, None, None, None, :]
+            us = b.v[:, c][:, None, None, None] + jnp.cross(w_world[:, None, None, None, :], r)[..., c]
+            per.append((blocks, xf, _face_blocks(g.shell, c)))
+            solid.append((g.origin, blocks))
+            moving.append((g.origin, blocks * us))
         shape = config.face_shape(c)
-        a_f = _scatter(shape, config.boundaries, origin, blocks)
-        mom = _scatter(shape, config.boundaries, origin, blocks * us)
-        out.append((a_f, mom, blocks, xf, _face_blocks(shell, c)))
+        out.append((_scatter(shape, config.boundaries, solid), _scatter(shape, config.boundaries, moving), tuple(per)))
     return out
 
 
@@ -384,7 +532,8 @@ def return_velocity(config, body, windows, faces, residual, rho_fluid_faces, dx,
     angular momentum about each stone's centre by T dt (to the relative ``ridge``).
 
     Each stone's share goes to the faces of its ``region``: "window" (default), every face of
-    the stone's window that holds no solid, by density (w = rho_fl / max rho_fl over the window
+    a window of ``Coupling.window`` cells around the stone (the largest stone's, whatever the
+    stone's window group) that holds no solid, by density (w = rho_fl / max rho_fl over the window
     where the face fraction of all stones and the bed is 0, else 0: the water, not the air over
     it, whose velocity a share by volume would jerk as much); "shell", the faces of its viscous
     shell outside the stone, with the weight w = max(s - a, 0) (s the grown stone's fraction, a
@@ -399,46 +548,61 @@ def return_velocity(config, body, windows, faces, residual, rho_fluid_faces, dx,
     eigenvalue is added, so a region cut to a plane by the bed stays solvable). T = None: the
     uniform part alone (``Coupling.return_torque`` off). Boundary faces, set by their condition,
     take none."""
-    origin = windows[0]
     force, torque = residual
     vol = dx ** 3
     eye = jnp.eye(3, dtype=body.x.dtype)
-    parts, J, spin = [], 0.0, 0.0 if torque is None else -torque * dt
+    # no weight outside a bounded domain (the scatter drops those faces) nor on its boundary
+    # faces, whose velocity the boundary condition sets: rf = 0 there
+    rho = []
     for c in range(3):
-        blocks, xf, shell = faces[c][2], faces[c][3], faces[c][4]
-        # no weight outside a bounded domain (the scatter drops those faces) nor on its boundary
-        # faces, whose velocity the boundary condition sets: rf = 0 there
         rf = jnp.broadcast_to(rho_fluid_faces[c], config.face_shape(c))
         if config.boundaries[c][0] != PERIODIC:
             rf = rf.at[(slice(None),) * c + (jnp.array([0, -1]),)].set(0.0)
-        rf = _gather(rf, config.boundaries, origin, blocks.shape[1:])
-        if region == "window":       # the clear water by density: the air over a surface takes almost none
-            solid = _gather(faces[c][0], config.boundaries, origin, blocks.shape[1:])
-            w = jnp.where(solid > 0, 0.0, rf / jnp.maximum(jnp.max(rf, axis=(1, 2, 3), keepdims=True), 1e-30))
-        else:
-            w = jnp.where(rf > 0, jnp.maximum(shell - blocks, 0.0), 0.0)
-        m = w * rf * vol                                                             # (B, w, w, w)
-        mass = jnp.sum(m, axis=(1, 2, 3))                                            # (B,)
-        safe = jnp.where(mass > 0, mass, 1.0)
-        alpha = force[:, c] * dt / safe
+        rho.append(rf)
+    moves = [[] for _ in range(3)]                   # per component, (origin, du) of each group
+    big = config.coupling.window
+    for k, win in enumerate(windows):
+        x, f = _part(body.x, win), _part(force, win)
+        parts, J, spin = [], 0.0, 0.0 if torque is None else -_part(torque, win) * dt
+        # the window region: the window of the largest stone (``Coupling.window``) around each
+        # stone, whatever its group's window (README: regions sized to each stone were tried)
+        origin = _origin(x, dx, big) if region == "window" else win.origin
+        for c in range(3):
+            blocks, xf, shell = faces[c][2][k]
+            if region == "window":
+                shape = tuple(big + (a == c) for a in range(3))
+                xf = _face_positions(origin, shape, c, dx) if torque is not None else None
+            else:
+                shape = blocks.shape[1:]
+            rf = _gather(rho[c], config.boundaries, origin, shape)
+            if region == "window":   # the clear water by density: the air over a surface takes almost none
+                solid = _gather(faces[c][0], config.boundaries, origin, shape)
+                w = jnp.where(solid > 0, 0.0, rf / jnp.maximum(jnp.max(rf, axis=(1, 2, 3), keepdims=True), 1e-30))
+            else:
+                w = jnp.where(rf > 0, jnp.maximum(shell - blocks, 0.0), 0.0)
+            m = w * rf * vol                                                         # (B_g, w, w, w)
+            mass = jnp.sum(m, axis=(1, 2, 3))                                        # (B_g,)
+            safe = jnp.where(mass > 0, mass, 1.0)
+            alpha = f[:, c] * dt / safe
+            if torque is None:
+                parts.append((w, alpha, None))
+                continue
+            r = xf - x[:, None, None, None, :]
+            centroid = jnp.sum(m[..., None] * r, axis=(1, 2, 3)) / safe[:, None]    # (B_g, 3)
+            g = jnp.cross(r - centroid[:, None, None, None, :], eye[c])              # r' x e_c
+            J = J + jnp.einsum("b...i,b...j,b...->bij", g, g, m)
+            spin = spin + jnp.cross(centroid, eye[c]) * (mass * alpha)[:, None]      # uniform part's
+            parts.append((w, alpha, g))
         if torque is None:
-            parts.append((w, alpha, None))
+            for c, (w, alpha, _) in enumerate(parts):
+                moves[c].append((origin, w * alpha[:, None, None, None]))
             continue
-        r = xf - body.x[:, None, None, None, :]
-        centroid = jnp.sum(m[..., None] * r, axis=(1, 2, 3)) / safe[:, None]        # (B, 3)
-        g = jnp.cross(r - centroid[:, None, None, None, :], eye[c])                  # r' x e_c
-        J = J + jnp.einsum("b...i,b...j,b...->bij", g, g, m)
-        spin = spin + jnp.cross(centroid, eye[c]) * (mass * alpha)[:, None]          # uniform part's
-        parts.append((w, alpha, g))
-    if torque is None:
-        return tuple(_scatter(config.face_shape(c), config.boundaries, origin, w * alpha[:, None, None, None])
-                     for c, (w, alpha, _) in enumerate(parts))
-    scale = jnp.trace(J, axis1=1, axis2=2) / 3.0
-    J = J + (ridge * scale + jnp.where(scale > 0, 0.0, 1.0))[:, None, None] * eye
-    beta = jnp.linalg.solve(J, -spin[..., None])[..., 0]                             # (B, 3)
-    return tuple(_scatter(config.face_shape(c), config.boundaries, origin,
-                          w * (alpha[:, None, None, None] + jnp.einsum("b...i,bi->b...", g, beta)))
-                 for c, (w, alpha, g) in enumerate(parts))
+        scale = jnp.trace(J, axis1=1, axis2=2) / 3.0
+        J = J + (ridge * scale + jnp.where(scale > 0, 0.0, 1.0))[:, None, None] * eye
+        beta = jnp.linalg.solve(J, -spin[..., None])[..., 0]                         # (B_g, 3)
+        for c, (w, alpha, g) in enumerate(parts):
+            moves[c].append((origin, w * (alpha[:, None, None, None] + jnp.einsum("b...i,bi->b...", g, beta))))
+    return tuple(_scatter(config.face_shape(c), config.boundaries, moves[c]) for c in range(3))
 
 
 def _gather(field, kinds, origin, shape):
@@ -465,21 +629,29 @@ def fluid_force(config, body, windows, faces, pressure_density, viscous_density,
     each, from the pressure force density -grad P (weighted by the solid fraction) and the
     viscous force density rho (nu + nu_t) lap u (weighted by the grown stone) on the faces of
     each component [N/m^3]."""
-    origin = windows[0]
     vol = dx ** 3
-    F = []
-    torque = jnp.zeros_like(body.x)
-    for c in range(3):
-        _, _, blocks, xf, shell = faces[c]
-        fp = _gather(pressure_density[c], config.boundaries, origin, blocks.shape[1:])
-        fv = _gather(viscous_density[c], config.boundaries, origin, blocks.shape[1:])
-        wf = (blocks * fp + shell * fv) * vol                    # force on each face's share
-        F.append(jnp.sum(wf, axis=(1, 2, 3)))
-        r = xf - body.x[:, None, None, None, :]
-        # (r x e_c) f_c = r x (f_c e_c)
-        e = jnp.zeros(3, r.dtype).at[c].set(1.0)
-        torque = torque + jnp.sum(jnp.cross(r, e) * wf[..., None], axis=(1, 2, 3))
-    return jnp.stack(F, axis=-1), torque
+    forces, torques = [], []
+    for k, win in enumerate(windows):
+        x = _part(body.x, win)
+        F, torque = [], jnp.zeros_like(x)
+        for c in range(3):
+            blocks, xf, shell = faces[c][2][k]
+            fp = _gather(pressure_density[c], config.boundaries, win.origin, blocks.shape[1:])
+            fv = _gather(viscous_density[c], config.boundaries, win.origin, blocks.shape[1:])
+            wf = (blocks * fp + shell * fv) * vol                    # force on each face's share
+            F.append(jnp.sum(wf, axis=(1, 2, 3)))
+            r = xf - x[:, None, None, None, :]
+            # (r x e_c) f_c = r x (f_c e_c)
+            e = jnp.zeros(3, r.dtype).at[c].set(1.0)
+            torque = torque + jnp.sum(jnp.cross(r, e) * wf[..., None], axis=(1, 2, 3))
+        forces.append(jnp.stack(F, axis=-1))
+        torques.append(torque)
+    return _joined(forces), _joined(torques)
+
+
+def _joined(parts):
+    """Per-group (B_g, ...) arrays as one (B, ...) array in the stones' order."""
+    return parts[0] if len(parts) == 1 else jnp.concatenate(parts, axis=0)
 
 
 def check_stones_in_domain(config, params, stones):
@@ -487,10 +659,9 @@ def check_stones_in_domain(config, params, stones):
     than a cell (D/dx >= 1), and every stone lies inside the bounded extent of the domain."""
     clumps = params.stones.clumps
     dx = float(params.dx)
-    need = window_for(clumps, dx)
-    if config.coupling.window < need:
-        raise ValueError(f"Coupling.window = {config.coupling.window}: the largest stone needs a window of at "
-                         f"least {need} cells at dx = {dx:g} m (coupling.window_for)")
+    why = check_windows(config.coupling, clumps, dx)
+    if why:
+        raise ValueError(why)
     d = np.asarray(clumps.diameter)
     small = np.nonzero(d / dx < 1)[0]
     if small.size:
@@ -554,30 +725,37 @@ def exchange_force(config, body, windows, faces, u_old, u_star, u_new, rho_s, rh
     formed beside stones moving with the water. With the relaxed merge (``merged`` = the blended velocity and
     the share q of ``blend``) the first term is a rho_s ((u^{n+1} - u_blend) + q (u* - u_s)):
     the projection's change plus the impulse the merge took from the stone's share."""
-    origin = windows[0]
     vol = dx ** 3
-    w_world = quat_rotate(body.q, body.omega)
-    F = []
-    torque = jnp.zeros_like(body.x)
+    forces, torques = [], []
+    total = []                # per component: the grown stones' fractions of all groups on the faces
     for c in range(3):
-        blocks, xf, grown = faces[c][2], faces[c][3], faces[c][4]
-        shape = blocks.shape[1:]
-        g = lambda field: _gather(field, config.boundaries, origin, shape)
-        total = g(_scatter(config.face_shape(c), config.boundaries, origin, grown))
-        share = jnp.where(total > 0, grown / jnp.where(total > 0, total, 1.0), 0.0)
-        r = xf - body.x[:, None, None, None, :]
-        us = body.v[:, c][:, None, None, None] + jnp.cross(w_world[:, None, None, None, :], r)[..., c]
-        rf = rho_fluid_faces[c]
-        rf = g(jnp.broadcast_to(rf, config.face_shape(c))) if jnp.ndim(rf) else rf
-        uo = g(u_old[c])
-        if merged is None:          # the merge (5): the solid share ends at u^{n+1}
-            solid = g(u_new[c]) - us
-        else:                       # the relaxed merge: the projection's change plus q (u* - u_s)
-            u_b, q = merged[0][c], merged[1][c]
-            solid = g(u_new[c]) - g(u_b) + g(q) * (g(u_star[c]) - us)
-        dp = (blocks * (rho_s * solid + rf * (g(u_star[c]) - uo - dt * gravity[c]))
-              + share * g(a_covered[c]) * rf * uo) * (vol / dt)
-        F.append(jnp.sum(dp, axis=(1, 2, 3)))
-        e = jnp.zeros(3, r.dtype).at[c].set(1.0)
-        torque = torque + jnp.sum(jnp.cross(r, e) * dp[..., None], axis=(1, 2, 3))
-    return jnp.stack(F, axis=-1), torque
+        total.append(_scatter(config.face_shape(c), config.boundaries,
+                              [(win.origin, faces[c][2][k][2]) for k, win in enumerate(windows)]))
+    for k, win in enumerate(windows):
+        b = _part(body, win)
+        w_world = quat_rotate(b.q, b.omega)
+        F, torque = [], jnp.zeros_like(b.x)
+        for c in range(3):
+            blocks, xf, grown = faces[c][2][k]
+            shape = blocks.shape[1:]
+            g = lambda field: _gather(field, config.boundaries, win.origin, shape)
+            held = g(total[c])
+            share = jnp.where(held > 0, grown / jnp.where(held > 0, held, 1.0), 0.0)
+            r = xf - b.x[:, None, None, None, :]
+            us = b.v[:, c][:, None, None, None] + jnp.cross(w_world[:, None, None, None, :], r)[..., c]
+            rf = rho_fluid_faces[c]
+            rf = g(jnp.broadcast_to(rf, config.face_shape(c))) if jnp.ndim(rf) else rf
+            uo = g(u_old[c])
+            if merged is None:          # the merge (5): the solid share ends at u^{n+1}
+                solid = g(u_new[c]) - us
+            else:                       # the relaxed merge: the projection's change plus q (u* - u_s)
+                u_b, q = merged[0][c], merged[1][c]
+                solid = g(u_new[c]) - g(u_b) + g(q) * (g(u_star[c]) - us)
+            dp = (blocks * (rho_s * solid + rf * (g(u_star[c]) - uo - dt * gravity[c]))
+                  + share * g(a_covered[c]) * rf * uo) * (vol / dt)
+            F.append(jnp.sum(dp, axis=(1, 2, 3)))
+            e = jnp.zeros(3, r.dtype).at[c].set(1.0)
+            torque = torque + jnp.sum(jnp.cross(r, e) * dp[..., None], axis=(1, 2, 3))
+        forces.append(jnp.stack(F, axis=-1))
+        torques.append(torque)
+    return _joined(forces), _joined(torques)

@@ -132,20 +132,23 @@ def test_heavy_sphere_sinks_and_light_one_rises(force):
 
 
 def _periodic_scene(rho_s, v0, *, n=16, dx=0.005, D=0.03, dt=2e-3, gravity=0.0, force="exchange", merge=0.0,
-                    mu=1e-2, return_torque=False, x0=None, in_play=None):
+                    mu=1e-2, return_torque=False, x0=None, in_play=None, groups=()):
     """A sphere moving through water in a box periodic along x and y between free-slip walls
     in z (no wall can push along x or y); or several, at ``x0`` (B, 3) [m] with velocities
-    ``v0`` (B, 3), those not ``in_play`` masked out."""
+    ``v0`` (B, 3) and diameters ``D`` (one, or one each), those not ``in_play`` masked out,
+    in the window ``groups`` (``Coupling.window_groups``)."""
     L = n * dx
     x0 = np.array([[L / 2 + 0.001, L / 2 - 0.0007, L / 2]]) if x0 is None else np.asarray(x0, float)
     b = len(x0)
-    clumps = shapes.pad_shapes([shapes.from_spheres([((0.0, 0.0, 0.0), D / 2)])] * b, rho_s=rho_s)
+    clumps = shapes.pad_shapes([shapes.from_spheres([((0.0, 0.0, 0.0), d / 2)]) for d in np.broadcast_to(D, (b,))],
+                               rho_s=rho_s)
+    window = max((w for _, w in groups), default=coupling.window_for(clumps, dx))
     if in_play is not None:
         clumps = dataclasses.replace(clumps, mask=clumps.mask & jnp.asarray(in_play)[:, None])
     dcfg = dem.DEMConfig(n_stones=b, capacity=1, lo=(0, 0, 0), hi=(L, L, L), cell=L / 2, skin=0.002, max_neighbors=0)
     per, fs = ("periodic",) * 2, ("free_slip",) * 2
     cfg = sj.Config(shape=(n, n, n), boundaries=(per, per, fs), stones=dcfg,
-                    coupling=coupling.Coupling(subcells=2, force=force, window=coupling.window_for(clumps, dx),
+                    coupling=coupling.Coupling(subcells=2, force=force, window=window, window_groups=groups,
                                                merge_viscous=merge, return_torque=return_torque))
     g = (0.0, 0.0, -gravity)
     dp = dem.DEMParams(contact=ct.contact_params(), clumps=clumps, gravity=jnp.asarray(g))
@@ -219,6 +222,92 @@ def test_momentum_is_conserved_where_windows_overlap_and_hold_a_stone_out_of_pla
     assert float(st.stones.body.v[0, 0]) < 0.099                    # the moving stones gave momentum away
     assert float(jnp.max(jnp.abs(st.fluid_force[0][2]))) == 0.0     # and the one out of play got none
     assert worst < 1e-12
+
+
+@pytest.mark.parametrize("force", ["exchange", "balanced"])
+def test_window_groups_give_the_run_of_one_window(force):
+    """Stones in window groups of their own sizes (``Coupling.window_groups``: a 15 mm sphere
+    in play and one out of play in windows of 8 cells, a 30 mm sphere in one of 11) move as
+    they do in one window of 11 cells for all: the exchange and volume forces sum over each
+    stone and its shell, which both windows hold, and the balanced force returns the water's
+    excess over the window of the largest stone around each stone either way; so the two runs
+    agree to round-off over 8 steps."""
+    L = 16 * 0.005
+    x0 = [[L / 2 - 0.02, L / 2, L / 2], [L / 2 - 0.01, L / 2 + 0.03, L / 2], [L / 2 + 0.018, L / 2 + 0.003, L / 2]]
+    v0 = [[0.1, 0.03, 0.0], [0.0, 0.0, 0.0], [0.1, -0.03, 0.0]]
+    kw = dict(x0=x0, D=(0.015, 0.015, 0.03), in_play=[True, False, True], gravity=G, force=force)
+    runs = {}
+    for groups in ((), ((2, 8), (1, 11))):
+        cfg, params, st = _periodic_scene(2000.0, v0, groups=groups, **kw)
+        assert cfg.coupling.window == 11
+        step = jax.jit(make_step(cfg))
+        for _ in range(8):
+            st = step(st, params)
+        runs[groups] = st
+    one, grouped = runs.values()
+    assert int(grouped.errors) == 0
+    for a, b in zip(grouped.fluid_force, one.fluid_force):
+        scale = float(jnp.max(jnp.abs(b)))
+        assert scale > 0
+        np.testing.assert_allclose(a, b, rtol=0, atol=1e-12 * scale)
+    assert float(jnp.max(jnp.abs(grouped.fluid_force[0][1]))) == 0.0          # the stone out of play
+    if force == "balanced":
+        np.testing.assert_allclose(grouped.force_return[0], one.force_return[0], rtol=0,
+                                   atol=1e-12 * float(jnp.max(jnp.abs(one.force_return[0]))))
+    for u, v in zip(grouped.u, one.u):
+        np.testing.assert_allclose(u, v, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(grouped.stones.body.v, one.stones.body.v, rtol=0, atol=1e-13)
+
+
+def test_window_groups_for_the_stones_in_their_order():
+    """Sized per stone (masked: the margins alone), sorted, and refused when a group is too small."""
+    spheres = [shapes.from_spheres([((0.0, 0.0, 0.0), d / 2)]) for d in (0.015, 0.015, 0.03)]
+    clumps = shapes.pad_shapes(spheres)
+    assert coupling.window_groups_for(clumps, 0.005) == ((2, 8), (1, 11))
+    masked = dataclasses.replace(clumps, mask=clumps.mask.at[1].set(False))
+    assert coupling.window_groups_for(masked, 0.005) == ((1, 8), (1, 5), (1, 11))
+    np.testing.assert_array_equal(coupling.reach_order(shapes.pad_shapes(spheres[::-1])), [1, 2, 0])
+    assert "stone 2 needs a window of 11 cells at dx = 0.005 m and its group's is 8" in coupling.check_windows(
+        coupling.Coupling(window=8, window_groups=((1, 8), (2, 8))), clumps, 0.005)
+    assert coupling.check_windows(coupling.Coupling(window=11, window_groups=((2, 8), (1, 11))), clumps, 0.005) is None
+    with pytest.raises(ValueError, match=r"Coupling.window = 12: with window_groups = \(\(2, 8\), \(1, 11\)\) it must "
+                                         r"be their largest window, 11"):
+        coupling.Coupling(window=12, window_groups=((2, 8), (1, 11)))
+    with pytest.raises(ValueError, match=r"Coupling.window_groups = \(\(2, 1\),\): must be a tuple of \(stones, cells\)"):
+        coupling.Coupling(window=2, window_groups=((2, 1),))
+    with pytest.raises(ValueError, match=r"Coupling.window_groups = \(\(2, 8\),\): hold 2 stones; the run has 3"):
+        coupling.check_windows(coupling.Coupling(window=8, window_groups=((2, 8),)), clumps, 0.005)
+
+
+def test_window_groups_for_least_volume_among_contiguous_groups():
+    """``window_groups_for`` finds the partition of the stones, in their order, into at most
+    ``most`` runs of least total window volume sum n w^3 (checked against every partition),
+    and takes fewer groups where they cost within ``gain`` of it."""
+    import itertools
+    from types import SimpleNamespace
+
+    rng = np.random.default_rng(3)
+    dx = 0.01
+    for trial in range(20):
+        radius = np.sort(rng.choice([0.01, 0.015, 0.02, 0.03, 0.045, 0.06], size=rng.integers(1, 12)))
+        if trial % 3 == 0:
+            rng.shuffle(radius)                          # any order: groups are contiguous runs
+        fake = SimpleNamespace(centres=np.zeros((len(radius), 1, 3)), radii=radius[:, None],
+                               mask=np.ones((len(radius), 1), bool))
+        need = coupling.window_needs(fake, dx)
+        np.testing.assert_array_equal(need, np.ceil(2 * radius / dx).astype(int) + 5)
+        for most in (1, 2, 3, 4):
+            best = min(sum(len(p) * int(p.max()) ** 3 for p in np.split(need, list(cut)))
+                       for k in range(most) for cut in itertools.combinations(range(1, len(need)), k))
+            groups = coupling.window_groups_for(fake, dx, most=most, gain=0.0)
+            got = sum(n * w ** 3 for n, w in groups) if groups else len(need) * int(need.max()) ** 3
+            assert got == best
+            assert len(groups) <= most and sum(n for n, _ in groups) in (0, len(need))
+            edges = np.cumsum([0] + [n for n, _ in groups])
+            assert all(w == need[a:b].max() for (_, w), a, b in zip(groups, edges[:-1], edges[1:]))
+            loose = coupling.window_groups_for(fake, dx, most=most, gain=0.5)
+            cost = sum(n * w ** 3 for n, w in loose) if loose else len(need) * int(need.max()) ** 3
+            assert cost <= 1.5 * best and len(loose) <= max(len(groups), 1)
 
 
 def _faces(a, us):

@@ -135,8 +135,8 @@ def test_a_stone_out_of_play_is_invisible_to_the_water():
     body = rigid.init_body(np.array([[0.03, 0.05, 0.05], [0.07, 0.05, 0.05]]))
     a_both, _ = coupling.solid_fraction(cfg, cfg.coupling, body, clumps, dx)
     hidden = dataclasses.replace(clumps, mask=clumps.mask.at[0].set(False))
-    a_one, (_, cells, _) = coupling.solid_fraction(cfg, cfg.coupling, body, hidden, dx)
-    assert float(jnp.max(jnp.abs(cells[0]))) == 0.0
+    a_one, windows = coupling.solid_fraction(cfg, cfg.coupling, body, hidden, dx)
+    assert float(jnp.max(jnp.abs(windows[0].cells[0]))) == 0.0
     V = float(clumps.volume[1])
     assert float(jnp.sum(a_one)) * dx ** 3 == pytest.approx(V, rel=1e-12)
     assert float(jnp.sum(a_both)) * dx ** 3 == pytest.approx(V + float(clumps.volume[0]), rel=1e-12)
@@ -216,8 +216,8 @@ def test_fed_channel_window_holds_its_largest_stone():
     """The fed channel's stones start masked out, and the window is sized from the stones it
     will feed, not the masked ones (which hold no sphere: a window of 5 cells, the margins
     alone, against the 11 that the two 105 mm stones here need at 0.03 m cells, and the 18 of
-    the channel's rods at 0.02 m); a window too small for the stones being fed is refused
-    before any step."""
+    the channel's 105 mm blades at 0.02 m); a window, or a window group, too small for the
+    stones being fed is refused before any step, and the refusal feeds nothing."""
     from stonejax import coupling
     from stonejax.scenes import files
     overrides = ("channel.length=1.5", "channel.dx=0.03", "channel.width=0.3", "feed.mass=3.0", "feed.time=0.1",
@@ -227,6 +227,12 @@ def test_fed_channel_window_holds_its_largest_stone():
     every = dataclasses.replace(clumps, mask=jnp.asarray(feed.masks))
     assert coupling.window_for(clumps, 0.03) == 5                          # all masked at the start
     assert cfg.coupling.window == coupling.window_for(every, 0.03) == 11
-    small = dataclasses.replace(cfg, coupling=dataclasses.replace(cfg.coupling, window=5))
-    with pytest.raises(ValueError, match=r"Coupling.window = 5: the stones fed by t = 0 s need a window of at least"):
+    small = dataclasses.replace(cfg, coupling=dataclasses.replace(cfg.coupling, window=5, window_groups=()))
+    with pytest.raises(ValueError, match=r"^the stones fed by t = 0 s: Coupling.window = 5: the largest stone needs a "
+                                         r"window of at least 10 cells at dx = 0.03 m"):     # the first stone's
         feed.apply_coupled(small, params, state, 0.0)
+    assert np.isnan(feed.fed_at).all() and feed.delayed == 0           # the refusal fed nothing
+    grouped = dataclasses.replace(cfg, coupling=dataclasses.replace(cfg.coupling, window=9, window_groups=((2, 9),)))
+    with pytest.raises(ValueError, match=r"^the stones fed by t = 0 s: Coupling.window_groups = \(\(2, 9\),\): stone "
+                                         r"\d needs a window of 10 cells at dx = 0.03 m and its group's is 9"):
+        feed.apply_coupled(grouped, params, state, 0.0)

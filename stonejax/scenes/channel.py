@@ -39,6 +39,7 @@ from __future__ import annotations
 import dataclasses
 import math
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 
@@ -234,7 +235,8 @@ def channel_reach(*, length: float = 2.0, width: float = 0.3, dx: float = 0.02, 
     up = "free_slip" if top == "lid" else "outflow"
     cfg = Config(shape=(nx, ny, nz), boundaries=(along, side, ("no_slip", up)),
                  free_surface=True, les=True, mixing_length=bed_law == "log", stones=dcfg,
-                 coupling=coupling.Coupling(subcells=subcells, window=coupling.window_for(every, dx), force=force))
+                 coupling=coupling.Coupling(subcells=subcells, window=coupling.window_for(every, dx), force=force,
+                                            window_groups=coupling.window_groups_for(every, dx)))
     dt = cfl * dx / (velocity or 2.0 * u_mean)
     # the substeps for every stone in play at once
     dp_all = dataclasses.replace(dp, clumps=every)
@@ -402,6 +404,7 @@ def cloud_reach(*, grain_sizes=GRAIN_SIZES, shapes=CLOUD_SHAPES, concentration: 
     the reach's seed, placed at rest at random in the water (``place_cloud``). ``reach``: the
     keywords of ``channel_reach``. ``info`` gains the stones' diameters, shape names and total
     mass."""
+    from .. import coupling
     from ..stones.feed import stones_from_distribution
 
     if not (isinstance(concentration, (int, float)) and 0 < concentration < 1):
@@ -415,8 +418,11 @@ def cloud_reach(*, grain_sizes=GRAIN_SIZES, shapes=CLOUD_SHAPES, concentration: 
         d, names = stones_from_distribution(grain_sizes, per_area * L * W, shapes=shapes, rho_s=rho_s, seed=seed)
         drawn.update(diameters=d, names=names, per_area=per_area)
         dx = reach.get("dx", 0.02)
-        return place_cloud(d, names, length=L, width=W, z_range=(bed_top + 0.25 * dx, bed_top + depth),
-                           rho_s=rho_s, seed=seed, gap=0.1 * dx, dtype=dtype)
+        clumps, x, q = place_cloud(d, names, length=L, width=W, z_range=(bed_top + 0.25 * dx, bed_top + depth),
+                                   rho_s=rho_s, seed=seed, gap=0.1 * dx, dtype=dtype)
+        order = coupling.reach_order(clumps)            # like stones side by side: the window groups
+        drawn.update(diameters=d[order], names=names[order])
+        return jax.tree_util.tree_map(lambda a: a[jnp.asarray(order)], clumps), x[order], q[order]
 
     reach.setdefault("capacities", (16, 12, 24))
     out = channel_reach(stones=stones, **reach)
@@ -464,6 +470,7 @@ def fed_channel(*, feed_mass: float = 360.0, feed_time: float = 4.0, feed_start:
     outruns the water (README, the paper's channel).
     Returns (reach, feed); every stone starts masked out, and ``feed.apply_coupled`` between
     chunks of steps puts them in play (``stonejax run`` does)."""
+    from .. import coupling
     from ..stones.feed import feed_schedule, stones_from_distribution
 
     rho_s = reach.get("rho_s", 2650.0)
@@ -484,6 +491,9 @@ def fed_channel(*, feed_mass: float = 360.0, feed_time: float = 4.0, feed_start:
         region = ((feed_x[0], feed_x[1]), (m, W - m), (bed_top + 0.1 * depth, bed_top + 0.7 * depth))
         clumps, feed = feed_schedule(d, names, rate=feed_mass / feed_time, region=region, velocity=(u_mean, 0.0, 0.0),
                                      t0=feed_start, outlet_x=L - outlet_margin, rho_s=rho_s, seed=seed, dtype=dtype)
+        order = coupling.reach_order(clumps)            # like stones side by side: the window groups
+        clumps, feed = feed.reordered(clumps, order)
+        d, names = d[order], names[order]
         made.update(feed=feed, diameters=d, names=names, dx=dx)
         return feed.hidden(clumps), feed.x, feed.q, clumps
 

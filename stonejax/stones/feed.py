@@ -93,6 +93,20 @@ class Feed:
         self.fed_at = np.full(n, np.nan) if self.fed_at is None else self.fed_at
         self.retired_at = np.full(n, np.nan) if self.retired_at is None else self.retired_at
 
+    def reordered(self, clumps, order):
+        """(clumps, feed) with the stones taken in ``order`` (indices into the arrays): the same
+        stones, each with its own insertion time and pose, so the run feeds them as before. The
+        scenes put the stones in ``coupling.reach_order``, which the window groups need."""
+        import jax
+        order = np.asarray(order)
+        if sorted(order.tolist()) != list(range(self.times.shape[0])):
+            raise ValueError(f"order: must be a permutation of the {self.times.shape[0]} stones")
+        take = lambda a: None if a is None else np.asarray(a)[order]
+        clumps = jax.tree_util.tree_map(lambda a: a[jnp.asarray(order)], clumps)
+        return clumps, dataclasses.replace(self, times=take(self.times), x=take(self.x), v=take(self.v),
+                                           q=take(self.q), masks=take(self.masks), fed_at=take(self.fed_at),
+                                           retired_at=take(self.retired_at))
+
     def hidden(self, clumps):
         """``clumps`` with every stone masked out (the start of a fed run)."""
         return dataclasses.replace(clumps, mask=jnp.zeros_like(clumps.mask))
@@ -141,6 +155,7 @@ class Feed:
                 self.retired_at[out] = t
                 changed = True
         due = np.nonzero(np.isnan(self.fed_at) & (self.times <= t))[0]
+        due = due[np.argsort(self.times[due], kind="stable")]               # in the order of their times
         others = _sphere_positions(q, x, np.asarray(c.centres)) if due.size else None   # updated as stones enter
         for k in due:
             free = self._site_free(config, params, mask, others, k)
@@ -181,16 +196,16 @@ class Feed:
         a^{n-1}, ``coupling.exchange_force``), rho V u / dt, and hands that momentum back to
         the water around it: in the fed channel at 0.02 m cells the water beside a 75 mm stone
         fed at 2.3 m/s ran at 6.5 m/s two steps later."""
+        saved = self.record()
         dem_params, dem_state = self.apply(config.stones, params.stones, state.stones, t)
         if dem_state is state.stones:
             return params, state
         before, after = (np.asarray(p.clumps.mask).any(axis=1) for p in (params.stones, dem_params))
-        from ..coupling import window_for
-        need = window_for(dem_params.clumps, float(params.dx))
-        if config.coupling.window < need:
-            raise ValueError(f"Coupling.window = {config.coupling.window}: the stones fed by t = {t:.4g} s need a "
-                             f"window of at least {need} cells at dx = {float(params.dx):g} m (coupling.window_for "
-                             f"of the unmasked clumps)")
+        from ..coupling import check_windows
+        why = check_windows(config.coupling, dem_params.clumps, float(params.dx))
+        if why:
+            self.restore(saved, params.stones.clumps)            # the record as it was: nothing fed
+            raise ValueError(f"the stones fed by t = {t:.4g} s: {why}")
         from ..state import stone_solid
         a = stone_solid(config, dem_state.body, dem_params.clumps, params.dx, params.bed_fraction)
         came_or_went = jnp.asarray((before != after)[:, None])
