@@ -2,7 +2,8 @@
 with 360 kg of stones, 0.01 m cells) and ``stone_cloud_reach`` (the 4 m periodic reach at
 the paper's cells, 1 m wide) as they ship, or with ``--set`` overrides.
 
-Per scene: the cells, stones, DEM substeps, time step and the steps of the file's run; XLA's
+Per scene: the cells, stones, DEM substeps, the coupling's window groups ((stones, cells) per
+group, ``coupling.window_groups_for``), time step and the steps of the file's run; XLA's
 buffer assignment of one compiled step (arguments, outputs, temporaries: the device memory a
 step needs, on the device the script runs on) and its count of the bytes a step reads and
 writes (each loop body, such as the pressure solve's, counted once: a lower bound, from which
@@ -53,7 +54,9 @@ def measure(scene, steps, overrides=(), compile_only=False, devices=1):
     mem = compiled.memory_analysis()
     row = {"scene": scene, "overrides": list(overrides), "cells": list(cfg.shape),
            "mcells": round(float(jnp.prod(jnp.asarray(cfg.shape))) / 1e6, 3),
-           "stones": cfg.stones.n_stones, "n_sub": cfg.stones.n_sub, "dt": run["dt"], "run_steps": run["steps"],
+           "stones": cfg.stones.n_stones, "n_sub": cfg.stones.n_sub,
+           "window_groups": [list(g) for g in cfg.coupling.window_groups] or [[cfg.stones.n_stones, cfg.coupling.window]],
+           "dt": run["dt"], "run_steps": run["steps"],
            "dtype": "float32", "devices": devices, "build_s": round(build_s, 1), "step_compile_s": round(time.perf_counter() - t0, 1)}
     if mem is not None:
         row.update({"argument_gib": round(mem.argument_size_in_bytes / GIB, 3),
