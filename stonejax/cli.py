@@ -162,15 +162,17 @@ def _truncate_stats(folder, t_max):
 
 
 def _write_feed(path, feed, clumps):
-    """One row per stone of a fed run: id, diameter [m], mass [kg], fed_at, retired_at [s]
-    (empty while not yet)."""
+    """One row per stone of a fed run, in the run's order of the stones (by size,
+    ``coupling.reach_order``): id, diameter [m], mass [kg], due (its insertion time in the
+    feed's schedule), fed_at and retired_at [s] (empty while not yet)."""
     import numpy as np
 
     from .io.hdf5 import atomic_path
     d, m = np.asarray(clumps.diameter, float), np.asarray(clumps.mass, float)
     fmt = lambda v: "" if np.isnan(v) else f"{v:.6g}"
-    lines = ["stone,diameter_m,mass_kg,fed_at_s,retired_at_s"]
-    lines += [f"{k},{d[k]:.6g},{m[k]:.6g},{fmt(feed.fed_at[k])},{fmt(feed.retired_at[k])}" for k in range(d.size)]
+    lines = ["stone,diameter_m,mass_kg,due_s,fed_at_s,retired_at_s"]
+    lines += [f"{k},{d[k]:.6g},{m[k]:.6g},{fmt(feed.times[k])},{fmt(feed.fed_at[k])},{fmt(feed.retired_at[k])}"
+              for k in range(d.size)]
     with atomic_path(path) as tmp:
         tmp.write_text("\n".join(lines) + "\n")
 

@@ -175,7 +175,7 @@ def test_fed_channel_feeds_its_mass_reports_it_and_restarts_bitwise(tmp_path):
     """The whole channel with its feed, reduced: water in at x = 0, out downstream, 3 kg of
     stones fed in 0.1 s at the upstream section; after 0.15 s (77 steps) the fed mass equals
     3 kg within one stone, every stone was fed no earlier than its turn, and feed.csv says
-    when. A run stopped at step 40 (two of the five stones fed) and restarted from its
+    when. A run stopped at step 40 (some of the five stones fed) and restarted from its
     snapshot ends bitwise where the uninterrupted run does: the feed's record travels in the
     snapshot."""
     import h5py
@@ -184,11 +184,12 @@ def test_fed_channel_feeds_its_mass_reports_it_and_restarts_bitwise(tmp_path):
     summary = cli.run_scene("stone_cloud", out, **kw)
     assert summary["errors"] == 0 and summary["steps"] == 77
     rows = np.atleast_2d(np.genfromtxt(out / "feed.csv", delimiter=",", skip_header=1))    # empty: not yet
-    mass, fed_at = rows[:, 2], rows[:, 3]
+    mass, due, fed_at = rows[:, 2], rows[:, 3], rows[:, 4]
     assert summary["feed"]["fed"] == len(rows) and np.all(np.isfinite(fed_at))
     assert abs(summary["feed"]["fed_mass"] - 3.0) <= mass.max()
-    due = (np.cumsum(mass) - mass) / (3.0 / 0.1)                # the schedule: the mass before it at the rate
-    assert np.all(fed_at >= due - 1e-9)
+    turn = np.argsort(due)                                      # the rows are in the stones' order, by size
+    np.testing.assert_allclose(due[turn], (np.cumsum(mass[turn]) - mass[turn]) / (3.0 / 0.1), atol=1e-6)
+    assert np.all(fed_at >= due)                                # the schedule: the mass before it at the rate
     first = cli.run_scene("stone_cloud", part, steps=40, **kw)["feed"]
     assert 0 < first["fed"] < summary["feed"]["fed"]           # the restart has stones still to feed
     cli.run_scene("stone_cloud", part, restart=True, **kw)
