@@ -561,18 +561,20 @@ def return_velocity(config, body, windows, faces, residual, rho_fluid_faces, dx,
         rho.append(rf)
     moves = [[] for _ in range(3)]                   # per component, (origin, du) of each group
     big = config.coupling.window
+    if region == "window":
+        # the window of the largest stone (``Coupling.window``) around each stone, whatever its
+        # group's window (README: regions sized to each stone were tried): one batch of all stones
+        windows = (Window(0, body.x.shape[0], None, None, None),)
     for k, win in enumerate(windows):
         x, f = _part(body.x, win), _part(force, win)
         parts, J, spin = [], 0.0, 0.0 if torque is None else -_part(torque, win) * dt
-        # the window region: the window of the largest stone (``Coupling.window``) around each
-        # stone, whatever its group's window (README: regions sized to each stone were tried)
         origin = _origin(x, dx, big) if region == "window" else win.origin
         for c in range(3):
-            blocks, xf, shell = faces[c][2][k]
             if region == "window":
                 shape = tuple(big + (a == c) for a in range(3))
                 xf = _face_positions(origin, shape, c, dx) if torque is not None else None
             else:
+                blocks, xf, shell = faces[c][2][k]
                 shape = blocks.shape[1:]
             rf = _gather(rho[c], config.boundaries, origin, shape)
             if region == "window":   # the clear water by density: the air over a surface takes almost none
