@@ -51,8 +51,9 @@ rho (nu + nu_t) lap u over the stone's volume is evaluated:
   force on the stone, and the water loses exactly that. Each step the difference R = E - F of
   the exchange force E (what the step took from the water) and the volume force F (what the
   stone gets) is handed back to the water at the next step's predictor, spread over the clear
-  water of the stone's window (``Coupling.return_region = "window"``: the faces of its window
-  that hold no solid, neither stone nor bed, by density; ``return_velocity``). What the merge then takes
+  water of the stone's window (``Coupling.return_region = "window"``: the faces of a window of
+  ``Coupling.window`` cells, the largest group's, around the stone that hold no solid, neither
+  stone nor bed, by density; ``return_velocity``, all stones in one batch). What the merge then takes
   back of it is in the next E, so over n steps the water plus the stones change by R_0 - R_n:
   momentum is conserved up to one step's residual. The window, not the viscous shell just
   outside the stone (``return_region = "shell"``, the first form): the shell's faces are partly
