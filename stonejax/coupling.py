@@ -157,16 +157,21 @@ class Coupling:
                              f"the faces it leaves: >= 1 cell")
 
 
+def _reach(clumps) -> np.ndarray:
+    """Per stone, the radius [m] of its bounding sphere about the centre of gravity (0 for a
+    stone with every sphere masked out)."""
+    return np.max(np.where(np.asarray(clumps.mask),
+                           np.linalg.norm(np.asarray(clumps.centres, float), axis=-1) + np.asarray(clumps.radii, float),
+                           0.0), axis=-1)
+
+
 def window_needs(clumps, dx, margin: int = 2) -> np.ndarray:
     """Per stone, the cells per axis of a window that holds it wherever it sits: its bounding
     sphere about the centre of gravity, plus ``margin`` cells on each side (B,) [-]; a stone
     with every sphere masked out needs the margins alone. A reach within 1e-3 cells above a
     whole number of cells counts as that number, so that the float32 round-off of dx or of the
     radii does not add a cell."""
-    reach = np.max(np.where(np.asarray(clumps.mask),
-                            np.linalg.norm(np.asarray(clumps.centres, float), axis=-1) + np.asarray(clumps.radii, float),
-                            0.0), axis=-1)
-    return np.ceil(2 * reach / float(dx) - 1e-3).astype(int) + 1 + 2 * margin
+    return np.ceil(2 * _reach(clumps) / float(dx) - 1e-3).astype(int) + 1 + 2 * margin
 
 
 def window_for(clumps, dx, margin: int = 2) -> int:
@@ -177,10 +182,7 @@ def window_for(clumps, dx, margin: int = 2) -> int:
 def reach_order(clumps) -> np.ndarray:
     """The stones' indices by their bounding sphere, smallest first (a stable sort): stones
     in this order fall into few window groups (``window_groups_for``)."""
-    reach = np.max(np.where(np.asarray(clumps.mask),
-                            np.linalg.norm(np.asarray(clumps.centres, float), axis=-1) + np.asarray(clumps.radii, float),
-                            0.0), axis=-1)
-    return np.argsort(reach, kind="stable")
+    return np.argsort(_reach(clumps), kind="stable")
 
 
 def window_groups_for(clumps, dx, most: int = 4, margin: int = 2, gain: float = 0.05) -> tuple:
