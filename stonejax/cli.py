@@ -34,6 +34,9 @@ import time
 from .xla_flags import use_compilation_cache, use_fast_cpu_compile
 
 TRAJECTORY = "trajectory.csv"
+FEED = "feed.csv"        # a fed channel's record of its stones
+PASSAGE = "passage.csv"  # ``plot``'s table of a fed run's passage (``stats.passage``)
+PASSAGE_WINDOW = 0.1     # [s] per row of it
 STATS = "stats"          # the statistics folder of a cloud run: one HDF5 part per snapshot interval
 RECORD_EVERY = 10       # steps between trajectory records (or the snapshot interval, if it does not divide it)
 MAX_DT_CUTS = 8         # time-step cuts a run may make after CFL or viscous errors
@@ -169,10 +172,40 @@ def _write_feed(path, feed, clumps):
 
     from .io.hdf5 import atomic_path
     d, m = np.asarray(clumps.diameter, float), np.asarray(clumps.mass, float)
-    fmt = lambda v: "" if np.isnan(v) else f"{v:.6g}"
+    fmt = lambda v: "" if np.isnan(v) else repr(float(v))         # the times exactly: the run's record times
     lines = ["stone,diameter_m,mass_kg,due_s,fed_at_s,retired_at_s"]
     lines += [f"{k},{d[k]:.6g},{m[k]:.6g},{fmt(feed.times[k])},{fmt(feed.fed_at[k])},{fmt(feed.retired_at[k])}"
               for k in range(d.size)]
+    with atomic_path(path) as tmp:
+        tmp.write_text("\n".join(lines) + "\n")
+
+
+def _read_feed(path):
+    """(fed_at, retired_at, diameter) per stone from a fed run's ``feed.csv`` (NaN where not yet)."""
+    import numpy as np
+
+    lines = [ln for ln in pathlib.Path(path).read_text().splitlines() if ln]
+    head = lines[0].split(",")
+    cols = {k: head.index(k) for k in ("diameter_m", "fed_at_s", "retired_at_s")}
+    val = lambda s: float(s) if s else np.nan
+    rows = [[val(v.split(",")[i]) for i in cols.values()] for v in lines[1:]]
+    d, fed, ret = np.asarray(rows, float).reshape(-1, 3).T
+    return fed, ret, d
+
+
+_PASSAGE_COLUMNS = (("t0", "t0_s"), ("t1", "t1_s"), ("fed", "fed"), ("retired", "retired"), ("in_play", "in_play"),
+                    ("mean_x", "mean_x_m"), ("front_x", "front_x_m"), ("moving", "moving"),
+                    ("mean_u", "mean_u_ms"), ("median_u", "median_u_ms"))
+
+
+def _write_passage(path, p):
+    """``stats.passage``'s table as CSV, a row per window, the mean velocity per size class last."""
+    from .io.hdf5 import atomic_path
+    head = [name for _, name in _PASSAGE_COLUMNS] + [f"u_{lo * 1e3:.0f}_{hi * 1e3:.0f}mm_ms" for lo, hi in p["classes"]]
+    lines = [",".join(head)]
+    for k in range(p["t0"].size):
+        vals = [p[key][k].item() for key, _ in _PASSAGE_COLUMNS] + [float(c) for c in p["class_u"][:, k]]
+        lines.append(",".join(f"{v:.6g}" if isinstance(v, float) else str(v) for v in vals))
     with atomic_path(path) as tmp:
         tmp.write_text("\n".join(lines) + "\n")
 
@@ -443,7 +476,7 @@ def run_scene(scene, out, *, overrides=(), steps=None, t_end=None, every=None, r
         summary["dem_lists"] = {"grown": grown, "max_neighbors": d.max_neighbors, "bed_neighbors": d.bed_neighbors,
                                 "cell_capacity": d.cell_capacity}
     if feed is not None:
-        _write_feed(out / "feed.csv", feed, params.stones.clumps)
+        _write_feed(out / FEED, feed, params.stones.clumps)
         m = np.asarray(params.stones.clumps.mass, float)
         fed_ = ~np.isnan(feed.fed_at)
         summary["feed"] = {"stones": int(m.size), "fed": int(fed_.sum()), "fed_mass": float(m[fed_].sum()),
@@ -458,7 +491,9 @@ def run_scene(scene, out, *, overrides=(), steps=None, t_end=None, every=None, r
 
 def plot_run(folder):
     """The ``plot`` command: ``trajectory.png`` (x-z and x-y of every stone) from a run's
-    ``trajectory.csv``; returns the paths written."""
+    ``trajectory.csv``; for a fed run ``passage.csv`` (``stats.passage`` in windows of
+    ``PASSAGE_WINDOW``) and ``passage.png``; for a cloud run ``profiles.png``. Returns the
+    paths written."""
     import numpy as np
 
     from .io.plot import trajectory_png
@@ -473,6 +508,21 @@ def plot_run(folder):
     png = folder / "trajectory.png"
     trajectory_png(png, rows[:, 0], rows[:, 1].astype(int), rows[:, 2:5])
     written = [png]
+    if (folder / FEED).is_file():                   # a fed run: the stones' passage down the channel
+        from . import stats
+        from .io.plot import passage_png
+        fed, ret, d = _read_feed(folder / FEED)
+        t, k = rows[:, 0], rows[:, 1].astype(int)
+        times = np.unique(t)
+        x = np.full((times.size, d.size, 3), np.nan)
+        x[np.searchsorted(times, t), k] = rows[:, 2:5]
+        p = stats.passage(times, x, fed, ret, d, window=PASSAGE_WINDOW)
+        _write_passage(folder / PASSAGE, p)
+        written.append(folder / PASSAGE)
+        if passage_png(folder / "passage.png", p):
+            written.append(folder / "passage.png")
+        else:
+            print("stonejax plot: passage.png needs matplotlib (pip install matplotlib)", file=sys.stderr)
     if _stats_parts(folder / STATS):                # a cloud run: the profiles of Figures 14-20
         from . import stats
         from .io.plot import profiles_png
@@ -513,7 +563,8 @@ def main(argv=None):
     run.add_argument("--float32", action="store_true", help="single precision (default float64)")
     run.add_argument("--devices", type=int, default=1, metavar="N",
                      help="share the grid out along x over N devices (GPUs; default 1)")
-    plot = sub.add_parser("plot", help="trajectory.png from the output folder of `stonejax run`")
+    plot = sub.add_parser("plot", help="trajectory.png (and a fed run's passage, a cloud's profiles) from the output folder of "
+                                               "`stonejax run`")
     plot.add_argument("folder")
     args = parser.parse_args(argv)
     try:

@@ -11,6 +11,8 @@
   water's velocity and liquid-fraction profiles over a section; ``profiles`` turns a record
   into the paper's vertical profiles averaged over the section and the time window, and
   ``force_balance`` sums the forces on all stones against their weight.
+- ``passage``: the fed channel's stones window by window (how many are in play, where they
+  are, how fast they move, per size class), from a fed run's trajectory and feed record.
 
 Forces on a stone, per record interval of k fluid steps of dt:
 
@@ -323,3 +325,67 @@ def force_balance(rec: dict, start: int = 0) -> dict:
     weight = np.sum(rec["mass"][act]) * rec["gravity"]
     res = float(np.linalg.norm(fluid + contact + weight) / np.linalg.norm(weight))
     return {"fluid": fluid, "contact": contact, "weight": weight, "residual": res}
+
+
+# ----------------------------------------------------------------------------------------
+# The fed channel: the passage of the fed stones down the channel
+# ----------------------------------------------------------------------------------------
+
+def passage(t, x, fed_at, retired_at, diameter, *, window: float, classes=SIZE_CLASSES) -> dict:
+    """How the fed stones pass down the channel, window by window, from a fed run's record:
+    t (N,) record times [s], x (N, B, 3) every stone's centre at each [m] (``stonejax run``'s
+    ``trajectory.csv``), and per stone fed_at, retired_at [s] (NaN while not yet) and its
+    equal-volume diameter [m] (``feed.csv``). The windows are consecutive, of ``window`` [s],
+    from t[0], their ends on record times, the last (shorter where the record's span is not a
+    whole number of windows) at the record's end.
+
+    A stone is in play at a record time when it was fed at or before it and not retired by
+    then. Its velocity over a window is its displacement along x over the window's duration,
+    counted for the stones in play at both ends (so the stones fed or retired within a window
+    do not count in it). Returns a dict of (K,) arrays: t0, t1 (the window's ends), fed and
+    retired (stones by t1), in_play (at t1), mean_x and front_x [m] (the mean and the largest
+    x of those in play at t1, NaN where none), moving (the stones counted in the velocity),
+    mean_u and median_u [m/s] (NaN where none), and class_u (C, K), the mean velocity per
+    size class of ``classes`` (equal-volume diameter ranges [m])."""
+    t = np.asarray(t, float)
+    x = np.asarray(x, float)
+    fed_at, retired_at = np.asarray(fed_at, float), np.asarray(retired_at, float)
+    diameter = np.asarray(diameter, float)
+    if t.ndim != 1 or t.size < 2 or np.any(np.diff(t) <= 0):
+        raise ValueError(f"passage: t: must be increasing record times, at least two (got shape {t.shape})")
+    if x.shape != (t.size, fed_at.size, 3) or retired_at.shape != fed_at.shape or diameter.shape != fed_at.shape:
+        raise ValueError(f"passage: x {x.shape}, fed_at {fed_at.shape}, retired_at {retired_at.shape}, diameter "
+                         f"{diameter.shape}: must be (N, B, 3) for N = {t.size} record times and (B,) each")
+    if not (np.isfinite(window) and window > 0):
+        raise ValueError(f"passage: window = {window!r}: must be > 0 [s]")
+    tol = 1e-9 * max(1.0, float(np.abs(t).max()))
+    goals = t[0] + window * np.arange(1, int(np.floor((t[-1] - t[0]) / window + 1e-9)) + 1)
+    ends = np.unique(np.concatenate([[0], np.searchsorted(t, goals - tol), [t.size - 1]]))
+    ends = ends[ends < t.size]
+
+    def in_play(i):
+        return (fed_at <= t[i] + tol) & ~(retired_at <= t[i] + tol)
+
+    rows = {k: [] for k in ("t0", "t1", "fed", "retired", "in_play", "mean_x", "front_x", "moving", "mean_u",
+                            "median_u")}
+    class_u = []
+    for i0, i1 in zip(ends[:-1], ends[1:]):
+        now, both = in_play(i1), in_play(i0) & in_play(i1)
+        u = (x[i1, both, 0] - x[i0, both, 0]) / (t[i1] - t[i0])
+        d = diameter[both]
+        rows["t0"].append(t[i0])
+        rows["t1"].append(t[i1])
+        rows["fed"].append(int(np.sum(fed_at <= t[i1] + tol)))
+        rows["retired"].append(int(np.sum(retired_at <= t[i1] + tol)))
+        rows["in_play"].append(int(now.sum()))
+        rows["mean_x"].append(float(np.mean(x[i1, now, 0])) if now.any() else np.nan)
+        rows["front_x"].append(float(np.max(x[i1, now, 0])) if now.any() else np.nan)
+        rows["moving"].append(int(u.size))
+        rows["mean_u"].append(float(np.mean(u)) if u.size else np.nan)
+        rows["median_u"].append(float(np.median(u)) if u.size else np.nan)
+        class_u.append([float(np.mean(u[(d >= lo) & (d < hi)])) if np.any((d >= lo) & (d < hi)) else np.nan
+                        for lo, hi in classes])
+    out = {k: np.asarray(v) for k, v in rows.items()}
+    out["class_u"] = np.asarray(class_u, float).T.reshape(len(classes), -1)
+    out["classes"] = tuple(classes)
+    return out

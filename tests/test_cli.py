@@ -177,7 +177,7 @@ def test_fed_channel_feeds_its_mass_reports_it_and_restarts_bitwise(tmp_path):
     3 kg within one stone, every stone was fed no earlier than its turn, and feed.csv says
     when. A run stopped at step 40 (some of the five stones fed) and restarted from its
     snapshot ends bitwise where the uninterrupted run does: the feed's record travels in the
-    snapshot."""
+    snapshot. ``plot`` tables the passage with the feed record's counts."""
     import h5py
     out, part = tmp_path / "fed", tmp_path / "part"
     kw = dict(overrides=FED, every=20, float32=True, progress=False)
@@ -190,6 +190,10 @@ def test_fed_channel_feeds_its_mass_reports_it_and_restarts_bitwise(tmp_path):
     turn = np.argsort(due)                                      # the rows are in the stones' order, by size
     np.testing.assert_allclose(due[turn], (np.cumsum(mass[turn]) - mass[turn]) / (3.0 / 0.1), atol=1e-6)
     assert np.all(fed_at >= due)                                # the schedule: the mass before it at the rate
+    assert cli.PASSAGE in [p.name for p in cli.plot_run(out)]
+    passage = np.atleast_1d(np.genfromtxt(out / cli.PASSAGE, delimiter=",", names=True))
+    assert passage["fed"][-1] == summary["feed"]["fed"]          # the passage counts what the feed record says
+    np.testing.assert_array_equal(passage["in_play"] + passage["retired"], passage["fed"])
     first = cli.run_scene("stone_cloud", part, steps=40, **kw)["feed"]
     assert 0 < first["fed"] < summary["feed"]["fed"]           # the restart has stones still to feed
     cli.run_scene("stone_cloud", part, restart=True, **kw)

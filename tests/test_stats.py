@@ -1,5 +1,5 @@
 """The cloud statistics (``stats.sample``, ``profiles``, ``force_balance``): the profiles of a
-record built by hand against their definitions, the contact force of a record against the
+record built by hand against their definitions, the fed stones' passage at known speeds, the contact force of a record against the
 DEM's own contact force, and the cloud scene's stones: the feed's mass per area, no
 overlaps at the start, bad input."""
 import dataclasses
@@ -60,6 +60,36 @@ def test_profiles_of_a_hand_made_record():
     np.testing.assert_allclose(bal["fluid"] + bal["contact"], -bal["fluid"])
     with pytest.raises(ValueError, match="start = 9"):
         stats.profiles(rec, bed_top=0.04, start=9)
+
+
+def test_passage_of_stones_at_known_speeds():
+    """Three stones at 1, 2 and 3 m/s along x, fed at 0, 0.25 and 0 s; the third retired at
+    0.75 s. Each window's velocity is the displacement of the stones in play at both of its
+    ends; the counts follow the feed record."""
+    t = np.arange(0, 101) * 0.01                       # records every 0.01 s to 1 s
+    speed = np.array([1.0, 2.0, 3.0])
+    fed_at, retired_at = np.array([0.0, 0.25, 0.0]), np.array([np.nan, np.nan, 0.75])
+    x = np.zeros((t.size, 3, 3))
+    x[..., 0] = 0.5 + speed * np.clip(t[:, None] - fed_at, 0.0, None)
+    p = stats.passage(t, x, fed_at, retired_at, np.array([0.045, 0.075, 0.105]), window=0.25)
+    np.testing.assert_allclose(p["t0"], [0.0, 0.25, 0.5, 0.75])
+    np.testing.assert_allclose(p["t1"], [0.25, 0.5, 0.75, 1.0])
+    np.testing.assert_array_equal(p["fed"], [3, 3, 3, 3])
+    np.testing.assert_array_equal(p["retired"], [0, 0, 1, 1])
+    np.testing.assert_array_equal(p["in_play"], [3, 3, 2, 2])
+    np.testing.assert_array_equal(p["moving"], [2, 3, 2, 2])   # the 2nd fed at 0.25 s, the 3rd gone at 0.75 s
+    np.testing.assert_allclose(p["mean_u"], [2.0, 2.0, 1.5, 1.5], rtol=1e-12)
+    np.testing.assert_allclose(p["class_u"][:, 0], [1.0, np.nan, 3.0], rtol=1e-12)
+    np.testing.assert_allclose(p["class_u"][:, 1], [1.0, 2.0, 3.0], rtol=1e-12)
+    np.testing.assert_allclose(p["mean_x"][0], np.mean([0.75, 0.5, 1.25]), rtol=1e-12)
+    np.testing.assert_allclose(p["front_x"][3], 0.5 + 2.0 * 0.75, rtol=1e-12)
+    short = stats.passage(t[:91], x[:91], fed_at, retired_at, np.ones(3), window=0.25)
+    np.testing.assert_allclose(short["t1"], [0.25, 0.5, 0.75, 0.9])   # the last window ends with the record
+    np.testing.assert_allclose(short["mean_u"][3], 1.5, rtol=1e-12)
+    with pytest.raises(ValueError, match="window = 0"):
+        stats.passage(t, x, fed_at, retired_at, np.ones(3), window=0)
+    with pytest.raises(ValueError, match="must be \\(N, B, 3\\)"):
+        stats.passage(t, x[:, :2], fed_at, retired_at, np.ones(3), window=0.25)
 
 
 def test_kinetic_stress_is_the_momentum_the_stones_carry_down():

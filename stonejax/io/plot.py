@@ -103,3 +103,38 @@ def profiles_png(path, prof: dict, *, title=None):
     fig.savefig(path, dpi=110)
     plt.close(fig)
     return True
+
+
+def passage_png(path, p: dict, *, title=None):
+    """A fed run's passage from ``stats.passage``: the stones fed, in play and retired, their
+    mean and leading x, and their velocity (mean, median, per size class) over time. Needs
+    matplotlib; returns False (and writes nothing) without it."""
+    try:
+        import matplotlib
+        matplotlib.use("Agg")
+        import matplotlib.pyplot as plt
+    except ImportError:
+        return False
+    t = 0.5 * (p["t0"] + p["t1"])
+    fig, ax = plt.subplots(1, 3, figsize=(15, 4))
+    for key in ("fed", "in_play", "retired"):
+        ax[0].plot(p["t1"], p[key], label=key.replace("_", " "))
+    ax[0].set_ylabel("stones")
+    ax[0].legend()
+    ax[1].plot(p["t1"], p["mean_x"], label="mean")
+    ax[1].plot(p["t1"], p["front_x"], "--", label="leading stone")
+    ax[1].set_ylabel("x of the stones in play [m]")
+    ax[1].legend()
+    ax[2].plot(t, p["mean_u"], "k", label="mean")
+    ax[2].plot(t, p["median_u"], "k:", label="median")
+    for (lo, hi), u in zip(p["classes"], p["class_u"]):
+        ax[2].plot(t, u, label=f"{lo * 1e3:.0f}-{hi * 1e3:.0f} mm")
+    ax[2].set_ylabel("stone velocity along x [m/s]")
+    ax[2].legend()
+    for a in ax:
+        a.set_xlabel("t [s]")
+    fig.suptitle(title or "the fed stones' passage down the channel")
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+    return True
