@@ -184,13 +184,8 @@ def _read_feed(path):
     """(fed_at, retired_at, diameter) per stone from a fed run's ``feed.csv`` (NaN where not yet)."""
     import numpy as np
 
-    lines = [ln for ln in pathlib.Path(path).read_text().splitlines() if ln]
-    head = lines[0].split(",")
-    cols = {k: head.index(k) for k in ("diameter_m", "fed_at_s", "retired_at_s")}
-    val = lambda s: float(s) if s else np.nan
-    rows = [[val(v.split(",")[i]) for i in cols.values()] for v in lines[1:]]
-    d, fed, ret = np.asarray(rows, float).reshape(-1, 3).T
-    return fed, ret, d
+    rows = np.atleast_1d(np.genfromtxt(path, delimiter=",", names=True))
+    return rows["fed_at_s"], rows["retired_at_s"], rows["diameter_m"]
 
 
 _PASSAGE_COLUMNS = (("t0", "t0_s"), ("t1", "t1_s"), ("fed", "fed"), ("retired", "retired"), ("in_play", "in_play"),
@@ -563,8 +558,8 @@ def main(argv=None):
     run.add_argument("--float32", action="store_true", help="single precision (default float64)")
     run.add_argument("--devices", type=int, default=1, metavar="N",
                      help="share the grid out along x over N devices (GPUs; default 1)")
-    plot = sub.add_parser("plot", help="trajectory.png (and a fed run's passage, a cloud's profiles) from the output folder of "
-                                               "`stonejax run`")
+    plot = sub.add_parser("plot", help="trajectory.png (a fed run's passage, a cloud's profiles too) from the "
+                                       "output folder of `stonejax run`")
     plot.add_argument("folder")
     args = parser.parse_args(argv)
     try:

@@ -361,7 +361,6 @@ def passage(t, x, fed_at, retired_at, diameter, *, window: float, classes=SIZE_C
     tol = 1e-9 * max(1.0, float(np.abs(t).max()))
     goals = t[0] + window * np.arange(1, int(np.floor((t[-1] - t[0]) / window + 1e-9)) + 1)
     ends = np.unique(np.concatenate([[0], np.searchsorted(t, goals - tol), [t.size - 1]]))
-    ends = ends[ends < t.size]
 
     def in_play(i):
         return (fed_at <= t[i] + tol) & ~(retired_at <= t[i] + tol)

@@ -1,7 +1,7 @@
-"""The cloud statistics (``stats.sample``, ``profiles``, ``force_balance``): the profiles of a
-record built by hand against their definitions, the fed stones' passage at known speeds, the contact force of a record against the
-DEM's own contact force, and the cloud scene's stones: the feed's mass per area, no
-overlaps at the start, bad input."""
+"""The cloud statistics (``stats.sample``, ``profiles``, ``force_balance``, ``passage``): the
+profiles of a record built by hand against their definitions, the fed stones' passage at
+known speeds, the contact force of a record against the DEM's own contact force, and the
+cloud scene's stones: the feed's mass per area, no overlaps at the start, bad input."""
 import dataclasses
 
 import jax
