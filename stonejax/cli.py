@@ -491,6 +491,7 @@ def plot_run(folder):
     paths written."""
     import numpy as np
 
+    from . import stats
     from .io.plot import trajectory_png
 
     folder = pathlib.Path(folder)
@@ -504,7 +505,6 @@ def plot_run(folder):
     trajectory_png(png, rows[:, 0], rows[:, 1].astype(int), rows[:, 2:5])
     written = [png]
     if (folder / FEED).is_file():                   # a fed run: the stones' passage down the channel
-        from . import stats
         from .io.plot import passage_png
         fed, ret, d = _read_feed(folder / FEED)
         t, k = rows[:, 0], rows[:, 1].astype(int)
@@ -519,7 +519,6 @@ def plot_run(folder):
         else:
             print("stonejax plot: passage.png needs matplotlib (pip install matplotlib)", file=sys.stderr)
     if _stats_parts(folder / STATS):                # a cloud run: the profiles of Figures 14-20
-        from . import stats
         from .io.plot import profiles_png
         rec = read_stats(folder / STATS)
         start = int(np.searchsorted(rec["t"], rec["stats_start"]))
