@@ -553,7 +553,7 @@ def plot_run(folder):
         prof = stats.profiles(rec, bed_top=rec["bed_top"], start=start)
         _write_profiles(folder / PROFILES, prof)
         with atomic_path(folder / SUMMARY) as tmp:
-            tmp.write_text(json.dumps(stats.cloud_summary(rec, prof, start), indent=1) + "\n")
+            tmp.write_text(json.dumps(stats.cloud_summary(rec, prof, bed_top=rec["bed_top"], start=start), indent=1) + "\n")
         written += [folder / PROFILES, folder / SUMMARY]
         if profiles_png(folder / "profiles.png", prof):
             written.append(folder / "profiles.png")

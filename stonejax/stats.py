@@ -12,8 +12,10 @@
   into the paper's vertical profiles averaged over the section and the time window, and
   ``force_balance`` sums the forces on all stones against their weight; ``stress_shares``
   gives the shares of the shear stress near the bed that the contacts and the stones' motion
-  carry, ``stone_u_by_window`` the stones' mean velocity window by window, and
-  ``cloud_summary`` a run's numbers beside the paper's statements.
+  carry, ``stone_u_by_window`` the stones' mean velocity window by window, ``transport`` the
+  stones' bed-load transport beside the laws of gravel-bed rivers (Meyer-Peter & Mueller
+  1948, Wong & Parker 2006), and ``cloud_summary`` a run's numbers beside the paper's
+  statements.
 - ``passage``: the fed channel's stones window by window (how many are in play, where they
   are, how fast they move, per size class), from a fed run's trajectory and feed record.
 
@@ -347,48 +349,120 @@ def stress_shares(prof: dict, height: float = 0.06) -> dict:
     return out
 
 
+def _stone_flux(rec: dict) -> np.ndarray:
+    """(R,) the stones' volume transport per unit width at each record [m^2/s]: sum V u over
+    the stones in play over the reach's bed area L W, which in a periodic reach is the mean
+    over its length of the flux through a section."""
+    act = rec["active"]
+    return np.sum(rec["volume"][act] * rec["v"][:, act, 0], axis=1) / (rec["length"] * rec["width"])
+
+
 def stone_u_by_window(rec: dict, window: float = 0.5) -> dict:
     """The mean velocity along x of the stones in play, window by window over the whole
     record: windows [k w, (k + 1) w) of ``window`` = w [s] on the record's clock (which counts
     from the stones' release), each averaging the records whose time falls in it, from the
     window of the first record to that of the last (a window without records is NaN). It says
     whether the stones are still gathering speed or slowing, which one mean over the
-    statistics window hides. Returns t0 (the windows' starts [s]), stone_u [m/s] and records
-    (the count in each)."""
+    statistics window hides. Returns t0 (the windows' starts [s]), stone_u [m/s], q_s (the
+    stones' volume transport per unit width in the same windows, as ``transport`` [m^2/s])
+    and records (the count in each)."""
     if not (isinstance(window, (int, float)) and not isinstance(window, bool) and np.isfinite(window) and window > 0):
         raise ValueError(f"stone_u_by_window: window = {window!r}: must be a finite number > 0 [s]")
     k = np.floor(rec["t"] / window + 1e-9).astype(int)
     first = k.min()
     counts = np.bincount(k - first)
-    sums = np.bincount(k - first, weights=np.mean(rec["v"][:, rec["active"], 0], axis=1))
-    with np.errstate(invalid="ignore", divide="ignore"):
-        means = sums / counts                                 # NaN where a window has no record
-    return {"t0": (first + np.arange(counts.size)) * window, "stone_u": means, "records": counts}
+    with np.errstate(invalid="ignore", divide="ignore"):     # NaN where a window has no record
+        u, q = (np.bincount(k - first, weights=w) / counts
+                for w in (np.mean(rec["v"][:, rec["active"], 0], axis=1), _stone_flux(rec)))
+    return {"t0": (first + np.arange(counts.size)) * window, "stone_u": u, "q_s": q, "records": counts}
 
 
-def cloud_summary(rec: dict, prof: dict, start: int = 0, height: float = 0.06, window: float = 0.5) -> dict:
+# Bed-load transport laws q* = a (theta - theta_c)^1.5 for a bed of the grains themselves:
+# Meyer-Peter & Mueller (1948) and its correction by Wong & Parker (2006).
+BEDLOAD_LAWS = {"wong_parker": (3.97, 0.0495), "meyer_peter_mueller": (8.0, 0.047)}
+
+
+def transport(rec: dict, *, bed_top: float, start: int = 0, rho_w: float = 1000.0) -> dict:
+    """The stones' bed-load transport over the records from ``start`` on, beside the
+    transport laws of gravel-bed rivers (``BEDLOAD_LAWS``, a plausibility check: those laws
+    hold for a mobile bed of the grains themselves in equilibrium, where the paper's stones
+    roll over a fixed bed of smaller spheres). Returns:
+
+    - q_s: the stones' volume transport per unit width [m^2/s] (sum V u over the stones in
+      play / (L W), the mean of the records) and q_star = q_s / ((s - 1) g D^3)^(1/2);
+    - depth: the flow depth over ``bed_top`` [m], the liquid (water and stones) over the
+      section, the mean of the records; u_star = (g_x depth)^(1/2), the shear velocity of
+      uniform flow down the slope (g_x the gravity's component along the bed) [m/s];
+    - d50: the stones' mass-median equal-volume diameter [m], s: their density over
+      ``rho_w``, theta = u_star^2 / ((s - 1) g d50) (the Shields number, g = |gravity|);
+    - capacity: for each law, q_star and q_s [m^2/s] at that theta (zero below theta_c);
+    - u_s_over_u_star: the stones' mean velocity along x over u_star (rolling bed-load
+      grains move at 2.5 to 12.5, Julien & Bounvilay 2013)."""
+    t = rec["t"][start:]
+    if t.size < 1:
+        raise ValueError(f"transport: start = {start}: the record has {rec['t'].size} entries")
+    act = rec["active"]
+    if not np.any(act):
+        raise ValueError("transport: the record has no stone in play (active is all False)")
+    z = rec["z"]
+    dz = float(z[1] - z[0])
+    if not (z[0] - 0.5 * dz <= bed_top < z[-1] + 0.5 * dz):
+        raise ValueError(f"transport: bed_top = {bed_top!r} m: must lie in the grid's height "
+                         f"[{z[0] - 0.5 * dz:.6g}, {z[-1] + 0.5 * dz:.6g}) m")
+    rho_s = float(np.sum(rec["mass"][act]) / np.sum(rec["volume"][act]))
+    s = rho_s / rho_w
+    if not s > 1.0:
+        raise ValueError(f"transport: the stones' density {rho_s:.6g} kg/m^3 must exceed rho_w = {rho_w!r}")
+    above = np.clip((z + 0.5 * dz - bed_top) / dz, 0.0, 1.0)      # each cell's part over the bed top
+    depth = float(np.sum(np.mean(rec["liquid"][start:], axis=0) * above) * dz)
+    g = float(np.linalg.norm(rec["gravity"]))
+    u_star = float(np.sqrt(max(float(rec["gravity"][0]), 0.0) * depth))
+    d, m = rec["diameter"][act], rec["mass"][act]
+    order = np.argsort(d)
+    d50 = float(d[order][np.searchsorted(np.cumsum(m[order]), 0.5 * np.sum(m))])
+    scale = float(np.sqrt((s - 1.0) * g * d50 ** 3))
+    theta = u_star ** 2 / ((s - 1.0) * g * d50)
+    q_s = float(np.mean(_stone_flux(rec)[start:]))
+    capacity = {}
+    for name, (a, theta_c) in BEDLOAD_LAWS.items():
+        q_star = a * max(theta - theta_c, 0.0) ** 1.5
+        capacity[name] = {"q_star": q_star, "q_s": q_star * scale}
+    return {"q_s": q_s, "q_star": q_s / scale, "depth": depth, "u_star": u_star, "d50": d50, "s": s,
+            "theta": theta, "capacity": capacity,
+            "u_s_over_u_star": float(np.mean(rec["v"][start:][:, act, 0])) / u_star if u_star > 0 else float("nan")}
+
+
+def cloud_summary(rec: dict, prof: dict, *, bed_top: float, start: int = 0, height: float = 0.06,
+                  window: float = 0.5) -> dict:
     """One cloud run's numbers to set beside the paper's statements, from its record and the
-    ``profiles`` of the same window: the window and the records in it, the stones in play,
-    their mean velocity along x over the window (the paper: 2.65 m/s) and over the whole
-    record in windows of ``window`` [s] (``stone_u_by_window``: is it steady?), the peak stone
-    volume density of the profile and the peak's height (the paper: stones at 1-2 %), the
-    shear-stress shares near the bed (``stress_shares``, the paper: about 70 %), and the force
-    balance (``force_balance``: lists of the three components [N], and its residual). As
-    JSON: a window without records is null."""
+    ``profiles`` of the same window (and the same ``bed_top`` [m]): the window and the records
+    in it, the stones in play, their mean velocity along x over the window (the paper: 2.65
+    m/s) and over the whole record in windows of ``window`` [s] with their transport
+    (``stone_u_by_window``: is it steady?), the peak stone volume density of the profile and
+    the peak's height (the paper: stones at 1-2 %), the shear-stress shares near the bed
+    (``stress_shares``, the paper: about 70 %), the force balance (``force_balance``: lists of
+    the three components [N], and its residual), and the transport beside the bed-load laws
+    (``transport``). As JSON: a window without records is null."""
     act = rec["active"]
     bal = force_balance(rec, start)
     c = prof["volume_density"]
     k = int(np.argmax(c))
     by = stone_u_by_window(rec, window)
+    tr = transport(rec, bed_top=bed_top, start=start)
+    listed = lambda a: [None if np.isnan(b) else float(b) for b in a]
     return {"window_s": [float(w) for w in prof["window"]], "records": int(rec["t"].size - start),
             "stones": int(np.sum(act)), "mean_stone_u_ms": float(np.mean(rec["v"][start:][:, act, 0])),
             "stone_u_by_window": {"window_s": float(window), "t0_s": [float(a) for a in by["t0"]],
-                                  "u_ms": [None if np.isnan(a) else float(a) for a in by["stone_u"]],
+                                  "u_ms": listed(by["stone_u"]), "q_s_m2s": listed(by["q_s"]),
                                   "records": [int(n) for n in by["records"]]},
             "volume_density_peak": float(c[k]), "volume_density_peak_zeta_m": float(prof["zeta"][k]),
             "stress_shares": {"height_m": float(height), **stress_shares(prof, height)},
             "force_balance": {name: [float(a) for a in bal[name]] for name in ("fluid", "contact", "weight")}
-            | {"residual": bal["residual"]}}
+            | {"residual": bal["residual"]},
+            "transport": {"q_s_m2s": tr["q_s"], "q_star": tr["q_star"], "depth_m": tr["depth"],
+                          "u_star_ms": tr["u_star"], "d50_m": tr["d50"], "theta": tr["theta"],
+                          "u_s_over_u_star": tr["u_s_over_u_star"],
+                          "capacity_m2s": {name: law["q_s"] for name, law in tr["capacity"].items()}}}
 
 
 # ----------------------------------------------------------------------------------------

@@ -89,11 +89,62 @@ def test_stone_u_by_window_of_stones_speeding_up():
     np.testing.assert_allclose(by["t0"], [0.0, 0.5, 1.0])
     np.testing.assert_array_equal(by["records"], [4, 5, 3])
     np.testing.assert_allclose(by["stone_u"], [1.25, 1.7, 2.1], rtol=1e-14)
+    flux = (rec["volume"][0] + rec["volume"][1]) / (2.0 * 0.3)     # per m/s of the two in play
+    np.testing.assert_allclose(by["q_s"], flux * np.array([1.25, 1.7, 2.1]), rtol=1e-14)
     gap = stats.stone_u_by_window(dict(rec, t=np.r_[rec["t"][:2], rec["t"][2:] + 1.0]), window=0.5)
     np.testing.assert_array_equal(gap["records"], [2, 0, 2, 5, 3])     # none in 0.5-1.0 s
     assert np.isnan(gap["stone_u"][1]) and np.all(np.isfinite(gap["stone_u"][[0, 2, 3, 4]]))
     with pytest.raises(ValueError, match="window = 0"):
         stats.stone_u_by_window(rec, window=0)
+
+
+def test_transport_of_a_hand_made_record():
+    """``stats.transport``: the flow depth over a bed top inside a cell (the liquid of the
+    cells above it, the partial cell counted by its part), the shear velocity, the stones'
+    mass-median diameter, the Shields number and the two bed-load laws by hand; a stone out
+    of play does not count; below the laws' threshold the capacity is zero; bad input."""
+    rec = _record()
+    rec["gravity"] = np.array([1.2, 0.0, -9.7])
+    rec["liquid"][:, 8:] = [0.5, 0.0]                 # the surface in the ninth cell, 0.16-0.18 m
+    tr = stats.transport(rec, bed_top=0.03, start=1)
+    depth = 0.01 + 6 * 0.02 + 0.5 * 0.02               # half of cell 1, cells 2-7, half of cell 8
+    assert tr["depth"] == pytest.approx(depth, rel=1e-14)
+    assert tr["u_star"] == pytest.approx(np.sqrt(1.2 * depth), rel=1e-14)
+    assert tr["s"] == pytest.approx(2.65, rel=1e-14)
+    assert tr["d50"] == 0.105      # masses as d^3: 45^3 + 75^3 < half of 45^3 + 75^3 + 105^3
+    g = np.hypot(1.2, 9.7)
+    theta = 1.2 * depth / (1.65 * g * 0.105)
+    assert tr["theta"] == pytest.approx(theta, rel=1e-14)
+    scale = np.sqrt(1.65 * g * 0.105 ** 3)
+    q_s = np.sum(rec["volume"] * [1.0, 2.0, 3.0]) / (2.0 * 0.3)
+    assert tr["q_s"] == pytest.approx(q_s, rel=1e-14) and tr["q_star"] == pytest.approx(q_s / scale, rel=1e-14)
+    assert tr["capacity"]["wong_parker"]["q_s"] == pytest.approx(3.97 * (theta - 0.0495) ** 1.5 * scale, rel=1e-13)
+    assert tr["capacity"]["meyer_peter_mueller"]["q_star"] == pytest.approx(8.0 * (theta - 0.047) ** 1.5, rel=1e-13)
+    assert tr["u_s_over_u_star"] == pytest.approx(2.0 / np.sqrt(1.2 * depth), rel=1e-14)
+    rec["active"] = np.array([True, True, False])    # the 105 mm stone out of play
+    tr = stats.transport(rec, bed_top=0.03)
+    assert tr["d50"] == 0.075 and tr["q_s"] == pytest.approx(np.sum(rec["volume"][:2] * [1.0, 2.0]) / 0.6, rel=1e-14)
+    assert tr["theta"] > 0.0495 * 1.4
+    rec["gravity"] = np.array([0.1, 0.0, -9.8])      # a gentle slope: below the threshold
+    assert stats.transport(rec, bed_top=0.03)["capacity"]["wong_parker"]["q_s"] == 0.0
+    with pytest.raises(ValueError, match="bed_top = 0.25"):
+        stats.transport(rec, bed_top=0.25)
+    with pytest.raises(ValueError, match="no stone in play"):
+        stats.transport(dict(rec, active=np.zeros(3, bool)), bed_top=0.03)
+    with pytest.raises(ValueError, match="start = 4"):
+        stats.transport(rec, bed_top=0.03, start=4)
+
+
+def test_stone_flux_is_the_flux_through_a_section_of_the_periodic_reach():
+    """In a periodic reach, sum V u / (L W) is the time mean of the stone volume crossing a
+    section per unit width: stones at 1, 2 and 3 m/s in the 2 m reach cross x = 0.7 m u T / L
+    times in T = 10 s (a whole number of passes), each carrying its volume."""
+    rec = _record()
+    T = 10.0
+    x_start, x_end = np.array([0.1, 0.3, 0.5]), np.array([0.1, 0.3, 0.5]) + np.array([1.0, 2.0, 3.0]) * T
+    crossings = np.floor((x_end - 0.7) / 2.0) - np.floor((x_start - 0.7) / 2.0)
+    through_section = np.sum(crossings * rec["volume"]) / (0.3 * T)
+    assert stats.transport(rec, bed_top=0.04)["q_s"] == pytest.approx(through_section, rel=1e-14)
 
 
 def test_plot_of_a_cloud_record_writes_its_profiles_and_summary(tmp_path):
@@ -118,7 +169,11 @@ def test_plot_of_a_cloud_record_writes_its_profiles_and_summary(tmp_path):
     assert summary["records"] == 3 and summary["stones"] == 3
     assert summary["mean_stone_u_ms"] == pytest.approx(2.0, rel=1e-14)       # stones at 1, 2, 3 m/s
     assert summary["stone_u_by_window"] == {"window_s": 0.5, "t0_s": [0.0], "u_ms": [pytest.approx(2.0)],
+                                           "q_s_m2s": [pytest.approx(stats.transport(rec, bed_top=0.04)["q_s"])],
                                            "records": [4]}   # the whole record
+    tr = stats.transport(rec, bed_top=0.04, start=1)
+    assert summary["transport"]["q_s_m2s"] == tr["q_s"] and summary["transport"]["depth_m"] == pytest.approx(0.16)
+    assert summary["transport"]["capacity_m2s"]["wong_parker"] == tr["capacity"]["wong_parker"]["q_s"]
     assert summary["volume_density_peak_zeta_m"] == pytest.approx(0.15)     # the 105 mm stone's bin
     assert summary["volume_density_peak"] == pytest.approx(rec["volume"][2] / (2.0 * 0.3 * 0.02), rel=1e-14)
     assert summary["force_balance"]["residual"] == stats.force_balance(rec, 1)["residual"]
