@@ -37,6 +37,7 @@ TRAJECTORY = "trajectory.csv"
 FEED = "feed.csv"        # a fed channel's record of its stones
 PASSAGE = "passage.csv"  # ``plot``'s table of a fed run's passage (``stats.passage``)
 PASSAGE_WINDOW = 0.1     # [s] per row of it
+PASSAGE_SECTIONS = (0.5, 1.0)   # its sections, as fractions of the channel's length: the middle, the outlet
 PROFILES = "profiles.csv"  # ``plot``'s table of a cloud run's profiles (``stats.profiles``)
 SUMMARY = "summary.json"   # ``plot``'s numbers of a cloud run (``stats.cloud_summary``)
 STATS = "stats"          # the statistics folder of a cloud run: one HDF5 part per snapshot interval
@@ -182,6 +183,19 @@ def _write_feed(path, feed, clumps):
         tmp.write_text("\n".join(lines) + "\n")
 
 
+def _channel_extent(folder):
+    """(length, width) [m] of the channel of a run's folder, from its first snapshot's grid."""
+    import h5py
+
+    snaps = sorted(pathlib.Path(folder).glob("snap_*.h5"))
+    if not snaps:
+        raise ValueError(f"{folder}: no snapshot (snap_*.h5) to read the channel's grid from")
+    with h5py.File(snaps[0], "r") as f:
+        nx, ny = f["fields/f"].shape[:2]
+        dx = float(f.attrs["dx"])
+    return nx * dx, ny * dx
+
+
 def _read_feed(path):
     """(fed_at, retired_at, diameter) per stone from a fed run's ``feed.csv`` (NaN where not yet)."""
     import numpy as np
@@ -196,12 +210,17 @@ _PASSAGE_COLUMNS = (("t0", "t0_s"), ("t1", "t1_s"), ("fed", "fed"), ("retired", 
 
 
 def _write_passage(path, p):
-    """``stats.passage``'s table as CSV, a row per window, the mean velocity per size class last."""
+    """``stats.passage``'s table as CSV, a row per window, the mean velocity per size class,
+    then the transport per unit width fed and through each section."""
     from .io.hdf5 import atomic_path
     head = [name for _, name in _PASSAGE_COLUMNS] + [f"u_{lo * 1e3:.0f}_{hi * 1e3:.0f}mm_ms" for lo, hi in p["classes"]]
+    flows = [p["fed_q_s"], *p["through"]] if "sections" in p else []
+    if flows:
+        head += ["fed_q_s_m2s"] + [f"q_s_x{a:g}m_m2s" for a in p["sections"]]
     lines = [",".join(head)]
     for k in range(p["t0"].size):
-        vals = [p[key][k].item() for key, _ in _PASSAGE_COLUMNS] + [float(c) for c in p["class_u"][:, k]]
+        vals = ([p[key][k].item() for key, _ in _PASSAGE_COLUMNS] + [float(c) for c in p["class_u"][:, k]]
+                + [float(q[k]) for q in flows])
         lines.append(",".join(f"{v:.6g}" if isinstance(v, float) else str(v) for v in vals))
     with atomic_path(path) as tmp:
         tmp.write_text("\n".join(lines) + "\n")
@@ -509,7 +528,7 @@ def run_scene(scene, out, *, overrides=(), steps=None, t_end=None, every=None, r
 def plot_run(folder):
     """The ``plot`` command: ``trajectory.png`` (x-z and x-y of every stone) from a run's
     ``trajectory.csv``; for a fed run ``passage.csv`` (``stats.passage`` in windows of
-    ``PASSAGE_WINDOW``) and ``passage.png``; for a cloud run ``profiles.png``, the profiles
+    ``PASSAGE_WINDOW``, with the transport through ``PASSAGE_SECTIONS``) and ``passage.png``; for a cloud run ``profiles.png``, the profiles
     as ``profiles.csv`` and the run's numbers beside the paper's as ``summary.json``
     (``stats.cloud_summary``), both over the records from ``run.stats_start`` on. Returns the
     paths written."""
@@ -535,7 +554,9 @@ def plot_run(folder):
         times = np.unique(t)
         x = np.full((times.size, d.size, 3), np.nan)
         x[np.searchsorted(times, t), k] = rows[:, 2:5]
-        p = stats.passage(times, x, fed, ret, d, window=PASSAGE_WINDOW)
+        length, width = _channel_extent(folder)
+        p = stats.passage(times, x, fed, ret, d, window=PASSAGE_WINDOW,
+                          sections=[length * a for a in PASSAGE_SECTIONS], width=width)
         _write_passage(folder / PASSAGE, p)
         written.append(folder / PASSAGE)
         if passage_png(folder / "passage.png", p):

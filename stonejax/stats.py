@@ -469,7 +469,8 @@ def cloud_summary(rec: dict, prof: dict, *, bed_top: float, start: int = 0, heig
 # The fed channel: the passage of the fed stones down the channel
 # ----------------------------------------------------------------------------------------
 
-def passage(t, x, fed_at, retired_at, diameter, *, window: float, classes=SIZE_CLASSES) -> dict:
+def passage(t, x, fed_at, retired_at, diameter, *, window: float, classes=SIZE_CLASSES, sections=(),
+            width: float | None = None) -> dict:
     """How the fed stones pass down the channel, window by window, from a fed run's record:
     t (N,) record times [s], x (N, B, 3) every stone's centre at each [m] (``stonejax run``'s
     ``trajectory.csv``), and per stone fed_at, retired_at [s] (NaN while not yet) and its
@@ -484,7 +485,14 @@ def passage(t, x, fed_at, retired_at, diameter, *, window: float, classes=SIZE_C
     retired (stones by t1), in_play (at t1), mean_x and front_x [m] (the mean and the largest
     x of those in play at t1, NaN where none), moving (the stones counted in the velocity),
     mean_u and median_u [m/s] (NaN where none), and class_u (C, K), the mean velocity per
-    size class of ``classes`` (equal-volume diameter ranges [m])."""
+    size class of ``classes`` (equal-volume diameter ranges [m]).
+
+    With ``sections`` (x positions [m]) and the channel's ``width`` [m], the transport per
+    unit width [m^2/s]: fed_q_s (K,), the volume fed in each window (the first holding those fed
+    at t[0]) over its duration and the width, and through (S, K), the net volume that passed each section in it. A stone has
+    passed a section when it is in play downstream of it or retired (it left through the
+    outlet, downstream of every section), so a section at the outlet counts the retired
+    stones alone; the volume of a stone is that of its equal-volume diameter."""
     t = np.asarray(t, float)
     x = np.asarray(x, float)
     fed_at, retired_at = np.asarray(fed_at, float), np.asarray(retired_at, float)
@@ -496,6 +504,9 @@ def passage(t, x, fed_at, retired_at, diameter, *, window: float, classes=SIZE_C
                          f"{diameter.shape}: must be (N, B, 3) for N = {t.size} record times and (B,) each")
     if not (np.isfinite(window) and window > 0):
         raise ValueError(f"passage: window = {window!r}: must be > 0 [s]")
+    sections = np.atleast_1d(np.asarray(sections, float))
+    if sections.size and not (isinstance(width, (int, float)) and not isinstance(width, bool) and width > 0):
+        raise ValueError(f"passage: width = {width!r}: must be the channel's width > 0 [m] with sections")
     tol = 1e-9 * max(1.0, float(np.abs(t).max()))
     goals = t[0] + window * np.arange(1, int(np.floor((t[-1] - t[0]) / window + 1e-9)) + 1)
     ends = np.unique(np.concatenate([[0], np.searchsorted(t, goals - tol), [t.size - 1]]))
@@ -525,4 +536,19 @@ def passage(t, x, fed_at, retired_at, diameter, *, window: float, classes=SIZE_C
     out = {k: np.asarray(v) for k, v in rows.items()}
     out["class_u"] = np.asarray(class_u, float).T.reshape(len(classes), -1)
     out["classes"] = tuple(classes)
+    if sections.size:
+        volume = np.pi / 6 * diameter ** 3
+        fed_vol = np.array([np.sum(volume[fed_at <= t[i] + tol]) for i in ends])
+        fed_vol[0] = np.sum(volume[fed_at < t[0] - tol])    # those fed at the first record count in its window
+
+        def passed(i):                                 # (S,) the volume past each section at t[i]
+            gone = retired_at <= t[i] + tol
+            past = in_play(i)[None, :] & (x[i, :, 0][None, :] >= sections[:, None])
+            return np.sum(volume * (past | gone[None, :]), axis=1)
+
+        vol = np.stack([passed(i) for i in ends], axis=1)
+        span = np.diff(t[ends]) * width
+        out["fed_q_s"] = np.diff(fed_vol) / span
+        out["through"] = np.diff(vol, axis=1) / span
+        out["sections"] = tuple(float(a) for a in sections)
     return out

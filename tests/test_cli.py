@@ -195,6 +195,9 @@ def test_fed_channel_feeds_its_mass_reports_it_and_restarts_bitwise(tmp_path):
     passage = np.atleast_1d(np.genfromtxt(out / cli.PASSAGE, delimiter=",", names=True))
     assert passage["fed"][-1] == summary["feed"]["fed"]          # the passage counts what the feed record says
     np.testing.assert_array_equal(passage["in_play"] + passage["retired"], passage["fed"])
+    span = passage["t1_s"] - passage["t0_s"]                     # the fed transport holds the fed volume
+    fed_volume = np.sum(np.pi / 6 * rows[:, 1] ** 3)
+    assert np.sum(passage["fed_q_s_m2s"] * span) * 0.3 == pytest.approx(fed_volume, rel=1e-5)
     first = cli.run_scene("stone_cloud", part, steps=40, **kw)["feed"]
     assert 0 < first["fed"] < summary["feed"]["fed"]           # the restart has stones still to feed
     cli.run_scene("stone_cloud", part, restart=True, **kw)

@@ -209,6 +209,31 @@ def test_passage_of_stones_at_known_speeds():
         stats.passage(t, x[:, :2], fed_at, retired_at, np.ones(3), window=0.25)
 
 
+def test_passage_transport_through_sections():
+    """The same three stones (1, 2, 3 m/s from x = 0.5 m, the second fed at 0.25 s, the third
+    retired at 0.75 s) in a 0.3 m wide channel: each window's transport through a section is
+    the volume of the stones that crossed it then; a section at the outlet sees the retired
+    stone alone; the feed's transport holds all three, the first window those fed at t = 0."""
+    t = np.arange(0, 101) * 0.01
+    speed = np.array([1.0, 2.0, 3.0])
+    fed_at, retired_at = np.array([0.0, 0.25, 0.0]), np.array([np.nan, np.nan, 0.75])
+    x = np.zeros((t.size, 3, 3))
+    x[..., 0] = 0.5 + speed * np.clip(t[:, None] - fed_at, 0.0, None)
+    d = np.array([0.045, 0.075, 0.105])
+    v = np.pi / 6 * d ** 3
+    p = stats.passage(t, x, fed_at, retired_at, d, window=0.25, sections=(0.9, 1.6, 6.0), width=0.3)
+    span = 0.25 * 0.3
+    np.testing.assert_allclose(p["fed_q_s"], [v.sum() / span, 0, 0, 0], rtol=1e-12)
+    # x = 0.9 m: the third at 0.13 s, the first at 0.4 s, the second at 0.45 s
+    np.testing.assert_allclose(p["through"][0], [v[2] / span, (v[0] + v[1]) / span, 0, 0], rtol=1e-12)
+    # x = 1.6 m: the third at 0.37 s, the second at 0.8 s (the first reaches it at 1.1 s)
+    np.testing.assert_allclose(p["through"][1], [0, v[2] / span, 0, v[1] / span], rtol=1e-12)
+    np.testing.assert_allclose(p["through"][2], [0, 0, v[2] / span, 0], rtol=1e-12)      # the outlet
+    assert p["sections"] == (0.9, 1.6, 6.0)
+    with pytest.raises(ValueError, match="width = None"):
+        stats.passage(t, x, fed_at, retired_at, d, window=0.25, sections=(0.9,))
+
+
 def test_kinetic_stress_is_the_momentum_the_stones_carry_down():
     """tau_kinetic of a stone that moves down while fast and up while slow: u' = +-a, w' =
     -+b about its bin's mean, so it carries x-momentum downwards at m a b per bin volume; the

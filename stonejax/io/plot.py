@@ -107,7 +107,8 @@ def profiles_png(path, prof: dict, *, title=None):
 
 def passage_png(path, p: dict, *, title=None):
     """A fed run's passage from ``stats.passage``: the stones fed, in play and retired, their
-    mean and leading x, and their velocity (mean, median, per size class) over time. Needs
+    mean and leading x, their velocity (mean, median, per size class), and with the passage's
+    sections the stone volume per unit width fed and past each section, over time. Needs
     matplotlib; returns False (and writes nothing) without it."""
     try:
         import matplotlib
@@ -116,7 +117,7 @@ def passage_png(path, p: dict, *, title=None):
     except ImportError:
         return False
     t = 0.5 * (p["t0"] + p["t1"])
-    fig, ax = plt.subplots(1, 3, figsize=(15, 4))
+    fig, ax = plt.subplots(1, 4 if "sections" in p else 3, figsize=(20 if "sections" in p else 15, 4))
     for key in ("fed", "in_play", "retired"):
         ax[0].plot(p["t1"], p[key], label=key.replace("_", " "))
     ax[0].set_ylabel("stones")
@@ -131,6 +132,13 @@ def passage_png(path, p: dict, *, title=None):
         ax[2].plot(t, u, label=f"{lo * 1e3:.0f}-{hi * 1e3:.0f} mm")
     ax[2].set_ylabel("stone velocity along x [m/s]")
     ax[2].legend()
+    if "sections" in p:                           # the transport, as volume per unit width so far
+        span = p["t1"] - p["t0"]
+        ax[3].plot(p["t1"], np.cumsum(p["fed_q_s"] * span), "k", label="fed")
+        for a, q in zip(p["sections"], p["through"]):
+            ax[3].plot(p["t1"], np.cumsum(q * span), label=f"past x = {a:g} m")
+        ax[3].set_ylabel("stone volume per unit width [m^3/m]")
+        ax[3].legend()
     for a in ax:
         a.set_xlabel("t [s]")
     fig.suptitle(title or "the fed stones' passage down the channel")
