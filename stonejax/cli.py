@@ -191,7 +191,7 @@ def _channel_extent(folder):
     if not snaps:
         raise ValueError(f"{folder}: no snapshot (snap_*.h5) to read the channel's grid from")
     with h5py.File(snaps[0], "r") as f:
-        nx, ny = f["fields/f"].shape[:2]
+        _, ny, nx = f["fields/p"].shape              # (nz, ny, nx), x fastest (``io.hdf5``)
         dx = float(f.attrs["dx"])
     return nx * dx, ny * dx
 
@@ -216,7 +216,7 @@ def _write_passage(path, p):
     head = [name for _, name in _PASSAGE_COLUMNS] + [f"u_{lo * 1e3:.0f}_{hi * 1e3:.0f}mm_ms" for lo, hi in p["classes"]]
     flows = [p["fed_q_s"], *p["through"]] if "sections" in p else []
     if flows:
-        head += ["fed_q_s_m2s"] + [f"q_s_x{a:g}m_m2s" for a in p["sections"]]
+        head += ["fed_q_s_m2s"] + [f"q_s_x{a * 1e3:.0f}mm_m2s" for a in p["sections"]]
     lines = [",".join(head)]
     for k in range(p["t0"].size):
         vals = ([p[key][k].item() for key, _ in _PASSAGE_COLUMNS] + [float(c) for c in p["class_u"][:, k]]

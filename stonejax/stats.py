@@ -17,7 +17,8 @@
   1948, Wong & Parker 2006), and ``cloud_summary`` a run's numbers beside the paper's
   statements.
 - ``passage``: the fed channel's stones window by window (how many are in play, where they
-  are, how fast they move, per size class), from a fed run's trajectory and feed record.
+  are, how fast they move, per size class, and the transport fed and past chosen sections),
+  from a fed run's trajectory and feed record.
 
 Forces on a stone, per record interval of k fluid steps of dt:
 

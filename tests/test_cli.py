@@ -198,6 +198,10 @@ def test_fed_channel_feeds_its_mass_reports_it_and_restarts_bitwise(tmp_path):
     span = passage["t1_s"] - passage["t0_s"]                     # the fed transport holds the fed volume
     fed_volume = np.sum(np.pi / 6 * rows[:, 1] ** 3)
     assert np.sum(passage["fed_q_s_m2s"] * span) * 0.3 == pytest.approx(fed_volume, rel=1e-5)
+    retired = rows[np.isfinite(rows[:, 5])]                      # the outlet's transport holds the retired
+    assert np.sum(passage["q_s_x1500mm_m2s"] * span) * 0.3 == pytest.approx(np.sum(np.pi / 6 * retired[:, 1] ** 3),
+                                                                          rel=1e-5, abs=1e-12)
+    assert "q_s_x750mm_m2s" in passage.dtype.names                # and the channel's middle
     first = cli.run_scene("stone_cloud", part, steps=40, **kw)["feed"]
     assert 0 < first["fed"] < summary["feed"]["fed"]           # the restart has stones still to feed
     cli.run_scene("stone_cloud", part, restart=True, **kw)
