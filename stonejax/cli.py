@@ -528,10 +528,10 @@ def run_scene(scene, out, *, overrides=(), steps=None, t_end=None, every=None, r
 def plot_run(folder):
     """The ``plot`` command: ``trajectory.png`` (x-z and x-y of every stone) from a run's
     ``trajectory.csv``; for a fed run ``passage.csv`` (``stats.passage`` in windows of
-    ``PASSAGE_WINDOW``, with the transport through ``PASSAGE_SECTIONS``) and ``passage.png``; for a cloud run ``profiles.png``, the profiles
-    as ``profiles.csv`` and the run's numbers beside the paper's as ``summary.json``
-    (``stats.cloud_summary``), both over the records from ``run.stats_start`` on. Returns the
-    paths written."""
+    ``PASSAGE_WINDOW``, with the transport through ``PASSAGE_SECTIONS``) and ``passage.png``;
+    for a cloud run ``profiles.png``, the profiles as ``profiles.csv`` and the run's numbers
+    beside the paper's as ``summary.json`` (``stats.cloud_summary``), both over the records
+    from ``run.stats_start`` on. Returns the paths written."""
     import numpy as np
 
     from . import stats
@@ -574,7 +574,8 @@ def plot_run(folder):
         prof = stats.profiles(rec, bed_top=rec["bed_top"], start=start)
         _write_profiles(folder / PROFILES, prof)
         with atomic_path(folder / SUMMARY) as tmp:
-            tmp.write_text(json.dumps(stats.cloud_summary(rec, prof, bed_top=rec["bed_top"], start=start), indent=1) + "\n")
+            summary = stats.cloud_summary(rec, prof, bed_top=rec["bed_top"], start=start)
+            tmp.write_text(json.dumps(summary, indent=1) + "\n")
         written += [folder / PROFILES, folder / SUMMARY]
         if profiles_png(folder / "profiles.png", prof):
             written.append(folder / "profiles.png")

@@ -489,11 +489,12 @@ def passage(t, x, fed_at, retired_at, diameter, *, window: float, classes=SIZE_C
     size class of ``classes`` (equal-volume diameter ranges [m]).
 
     With ``sections`` (x positions [m]) and the channel's ``width`` [m], the transport per
-    unit width [m^2/s]: fed_q_s (K,), the volume fed in each window (the first holding those fed
-    at t[0]) over its duration and the width, and through (S, K), the net volume that passed each section in it. A stone has
-    passed a section when it is in play downstream of it or retired (it left through the
-    outlet, downstream of every section), so a section at the outlet counts the retired
-    stones alone; the volume of a stone is that of its equal-volume diameter."""
+    unit width [m^2/s]: fed_q_s (K,), the volume fed in each window (the first holding those
+    fed at t[0]) over its duration and the width, and through (S, K), the net volume that
+    passed each section in it, likewise. A stone has passed a section when it is in play
+    downstream of it or retired (it left through the outlet, downstream of every section), so
+    a section at the outlet counts the retired stones alone; the volume of a stone is that of
+    its equal-volume diameter."""
     t = np.asarray(t, float)
     x = np.asarray(x, float)
     fed_at, retired_at = np.asarray(fed_at, float), np.asarray(retired_at, float)
