@@ -7,9 +7,10 @@ import jax
 
 
 def device():
-    """The device the run used, for the JSON record."""
+    """The device the run used and the XLA flags it compiled under, for the JSON record."""
     dev = jax.devices()[0]
-    return {"kind": dev.device_kind, "platform": dev.platform, "cpu_count": os.cpu_count()}
+    return {"kind": dev.device_kind, "platform": dev.platform, "cpu_count": os.cpu_count(),
+            "xla_flags": os.environ.get("XLA_FLAGS", "")}
 
 
 def time_scan(step, state, params, steps):
