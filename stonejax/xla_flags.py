@@ -12,13 +12,13 @@ steps: 2.6e-6 m/s of 3.5 m/s). XLA aborts a process whose ``XLA_FLAGS``
 names a flag it does not know, and newer XLA releases retire the older emitters, so the flag
 is tried in a child process first and added only where that child starts.
 
-XLA's CPU multi-output fusion (``--xla_backend_extra_options=xla_cpu_use_multi_output_fusion``)
-is not set: it makes the DEM alone 1.2-2.3 times faster but the coupled step 4 times slower
-and its compile 5.6 times longer (README, Benchmarks).
-
 The flag only acts where it is in ``XLA_FLAGS`` before JAX starts its backend (the first
 array or compile of the process); set afterwards it still reaches child processes (notebook
 kernels, subprocesses). It concerns the CPU compiler alone: programs for a GPU are unchanged.
+
+XLA's CPU multi-output fusion (``--xla_backend_extra_options=xla_cpu_use_multi_output_fusion``)
+is not set: it makes the DEM alone 1.2-2.3 times faster but the coupled step 4 times slower
+and its compile 5.6 times longer (README, Benchmarks).
 
 ``use_compilation_cache`` turns on JAX's persistent compilation cache: each compiled program
 is stored on disk and the next process that needs the same program (the same scene's grid,
