@@ -41,11 +41,7 @@ def face_index(name: str) -> tuple[int, int]:
     raise ValueError(f"face name {name!r} is not one of x-, x+, y-, y+, z-, z+")
 
 
-def _cat(parts, axis):
-    return jnp.concatenate(parts, axis=axis)
-
-
-def _at(a, axis, k, side):
+def layer(a, axis, k, side):
     """Entry ``k`` counted inward from the boundary of ``side`` (keeps the axis)."""
     n = a.shape[axis]
     i = k if side == 0 else n - 1 - k
@@ -66,6 +62,19 @@ def wrap_periodic(a, axis, width):
     return jnp.concatenate([lo, a, a[tuple(idx)]], axis=axis)
 
 
+def pad_axes(a, kinds, width, ghosts):
+    """Pad every axis of ``a`` by ``width`` layers: wrapped on a periodic axis, elsewhere the
+    layers ``ghosts(a, axis, side, kind)`` lists, nearest the boundary first."""
+    for axis in range(3):
+        lo, hi = kinds[axis]
+        if lo == PERIODIC:
+            a = wrap_periodic(a, axis, width)
+            continue
+        below, above = (ghosts(a, axis, side, kind) for side, kind in ((0, lo), (1, hi)))
+        a = jnp.concatenate(below[::-1] + [a] + above, axis=axis)
+    return a
+
+
 def pad_velocity_component(u, comp, kinds, wall_velocity, width):
     """Pad one stored velocity component with ``width`` ghost layers on every axis.
 
@@ -75,33 +84,21 @@ def pad_velocity_component(u, comp, kinds, wall_velocity, width):
       wall_velocity: array (3, 2, 3): axis, side, velocity component of each wall [m/s].
       width: number of ghost layers (1 or 2).
     """
-    for axis in range(3):
-        lo, hi = kinds[axis]
-        if lo == PERIODIC:
-            u = wrap_periodic(u, axis, width)
-            continue
-        ghosts = []
-        for side, kind in ((0, lo), (1, hi)):
-            g = []
-            if comp == axis:  # boundary face is stored: reflect about it or hold it
-                b = _at(u, axis, 0, side)
-                for k in range(1, width + 1):
-                    g.append(2 * b - _at(u, axis, k, side) if kind in WALLS else b)
-            elif kind == NO_SLIP:
-                w = wall_velocity[axis, side, comp]
-                u0, u1 = _at(u, axis, 0, side), _at(u, axis, 1, side)
-                g.append((8 * w - 6 * u0 + u1) / 3)
-                for k in range(2, width + 1):
-                    g.append(2 * w - _at(u, axis, k - 1, side))
-            elif kind == FREE_SLIP:
-                g = [_at(u, axis, k - 1, side) for k in range(1, width + 1)]
-            elif kind == INFLOW:
-                g = [-_at(u, axis, k - 1, side) for k in range(1, width + 1)]
-            else:  # outflow
-                g = [_at(u, axis, 0, side)] * width
-            ghosts.append(g)
-        u = _cat(ghosts[0][::-1] + [u] + ghosts[1], axis)
-    return u
+    def ghosts(u, axis, side, kind):
+        if comp == axis:  # boundary face is stored: reflect about it or hold it
+            b = layer(u, axis, 0, side)
+            return [2 * b - layer(u, axis, k, side) if kind in WALLS else b for k in range(1, width + 1)]
+        if kind == NO_SLIP:
+            w = wall_velocity[axis, side, comp]
+            u0, u1 = layer(u, axis, 0, side), layer(u, axis, 1, side)
+            return [(8 * w - 6 * u0 + u1) / 3] + [2 * w - layer(u, axis, k - 1, side) for k in range(2, width + 1)]
+        if kind == FREE_SLIP:
+            return [layer(u, axis, k, side) for k in range(width)]
+        if kind == INFLOW:
+            return [-layer(u, axis, k, side) for k in range(width)]
+        return [layer(u, axis, 0, side)] * width  # outflow
+
+    return pad_axes(u, kinds, width, ghosts)
 
 
 def pad_cells(a, kinds, width=1, sign=None):
@@ -110,17 +107,11 @@ def pad_cells(a, kinds, width=1, sign=None):
     ``sign`` optionally maps (axis, side) -> -1 for an odd reflection (Dirichlet zero at the
     face), used for the pressure at outflow faces.
     """
-    for axis in range(3):
-        lo, hi = kinds[axis]
-        if lo == PERIODIC:
-            a = wrap_periodic(a, axis, width)
-            continue
-        parts = []
-        for side in (0, 1):
-            s = 1.0 if sign is None else sign(axis, side)
-            parts.append([s * _at(a, axis, k - 1, side) for k in range(1, width + 1)])
-        a = _cat(parts[0][::-1] + [a] + parts[1], axis)
-    return a
+    def ghosts(a, axis, side, kind):
+        s = 1.0 if sign is None else sign(axis, side)
+        return [s * layer(a, axis, k, side) for k in range(width)]
+
+    return pad_axes(a, kinds, width, ghosts)
 
 
 def pressure_sign(kinds):

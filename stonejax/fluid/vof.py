@@ -46,7 +46,7 @@ import equinox as eqx
 import jax
 import jax.numpy as jnp
 
-from ..boundaries import FACE_NAMES, INFLOW, PERIODIC, wrap_periodic
+from ..boundaries import FACE_NAMES, INFLOW, PERIODIC, layer, pad_axes
 from ..ops import diff, divergence, offset, window
 from .plic import plane_alpha, plane_volume
 
@@ -147,25 +147,13 @@ class PLIC(VOFScheme):
 def _pad_fraction(f, kinds, inflow_fraction, width):
     """Ghost cells for f: wrap, even reflection at walls and outflow, the inflow's
     fraction at inflow faces."""
-    for axis in range(3):
-        lo, hi = kinds[axis]
-        if lo == PERIODIC:
-            f = wrap_periodic(f, axis, width)
-            continue
-        parts = []
-        n = f.shape[axis]
-        for side, kind in ((0, lo), (1, hi)):
-            if kind == INFLOW:
-                g = jnp.expand_dims(inflow_fraction[FACE_NAMES[axis][side]], axis).astype(f.dtype)
-                shape = list(f.shape)
-                shape[axis] = 1
-                layers = [jnp.broadcast_to(g, shape)] * width
-            else:
-                take = (lambda k: k) if side == 0 else (lambda k: n - 1 - k)
-                layers = [jax.lax.slice_in_dim(f, take(k), take(k) + 1, axis=axis) for k in range(width)]
-            parts.append(layers)
-        f = jnp.concatenate(parts[0][::-1] + [f] + parts[1], axis=axis)
-    return f
+    def ghosts(f, axis, side, kind):
+        if kind == INFLOW:
+            g = jnp.expand_dims(inflow_fraction[FACE_NAMES[axis][side]], axis).astype(f.dtype)
+            return [jnp.broadcast_to(g, f.shape[:axis] + (1,) + f.shape[axis + 1:])] * width
+        return [layer(f, axis, k, side) for k in range(width)]
+
+    return pad_axes(f, kinds, width, ghosts)
 
 
 def _neighbours(fp, shape, kinds):
