@@ -525,10 +525,10 @@ def run_scene(scene, out, *, overrides=(), steps=None, t_end=None, every=None, r
     return summary
 
 
-def plot_run(folder):
+def plot_run(folder, window=PASSAGE_WINDOW):
     """The ``plot`` command: ``trajectory.png`` (x-z and x-y of every stone) from a run's
     ``trajectory.csv``; for a fed run ``passage.csv`` (``stats.passage`` in windows of
-    ``PASSAGE_WINDOW``, with the transport through ``PASSAGE_SECTIONS``) and ``passage.png``;
+    ``window`` [s], with the transport through ``PASSAGE_SECTIONS``) and ``passage.png``;
     for a cloud run ``profiles.png``, the profiles as ``profiles.csv`` and the run's numbers
     beside the paper's as ``summary.json`` (``stats.cloud_summary``), both over the records
     from ``run.stats_start`` on. Returns the paths written."""
@@ -537,6 +537,8 @@ def plot_run(folder):
     from . import stats
     from .io.plot import trajectory_png
 
+    if not (isinstance(window, (int, float)) and math.isfinite(window) and window > 0):
+        raise ValueError(f"--window {window!r}: must be a duration > 0 [s], the passage's window")
     folder = pathlib.Path(folder)
     path = folder / TRAJECTORY
     if not path.is_file():
@@ -555,7 +557,7 @@ def plot_run(folder):
         x = np.full((times.size, d.size, 3), np.nan)
         x[np.searchsorted(times, t), k] = rows[:, 2:5]
         length, width = _channel_extent(folder)
-        p = stats.passage(times, x, fed, ret, d, window=PASSAGE_WINDOW,
+        p = stats.passage(times, x, fed, ret, d, window=window,
                           sections=[length * a for a in PASSAGE_SECTIONS], width=width)
         _write_passage(folder / PASSAGE, p)
         written.append(folder / PASSAGE)
@@ -611,6 +613,8 @@ def main(argv=None):
     plot = sub.add_parser("plot", help="trajectory.png (a fed run's passage, a cloud's profiles too) from the "
                                        "output folder of `stonejax run`")
     plot.add_argument("folder")
+    plot.add_argument("--window", type=float, default=PASSAGE_WINDOW, metavar="SECONDS",
+                      help=f"a fed run's passage.csv: the window of a row [s] (default {PASSAGE_WINDOW:g})")
     args = parser.parse_args(argv)
     try:
         if args.command == "demo":
@@ -634,7 +638,7 @@ def main(argv=None):
                 print(f"stonejax: the run stopped: {summary['error']}", file=sys.stderr)
                 return 1
         elif args.command == "plot":
-            for p in plot_run(args.folder):
+            for p in plot_run(args.folder, window=args.window):
                 print(f"wrote {p}")
     except (ValueError, FileNotFoundError) as e:
         print(f"stonejax {args.command}: error: {e}", file=sys.stderr)

@@ -103,6 +103,16 @@ def test_output_folder_that_is_a_file_is_refused(tmp_path, capsys):
     assert f.read_text() == "keep me"
 
 
+@pytest.mark.parametrize("window", ["0", "-0.1", "nan"])
+def test_plot_window_out_of_range_is_one_line_and_writes_nothing(tmp_path, capsys, window):
+    (tmp_path / "trajectory.csv").write_text("# units: t=s, x=m\nt,stone,x,y,z,qw,qx,qy,qz\n"
+                                             "0,0,0.1,0.1,0.1,1,0,0,0\n0.1,0,0.2,0.1,0.1,1,0,0,0\n")
+    assert cli.main(["plot", str(tmp_path), "--window", window]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and f"--window {float(window)!r}: must be a duration > 0 [s]" in err
+    assert [f.name for f in tmp_path.iterdir()] == ["trajectory.csv"]
+
+
 def test_restart_from_another_scene_is_refused(tmp_path, capsys):
     out = tmp_path / "run"
     cli.run_scene("one_stone", out, overrides=SHORT, steps=10, every=10, float32=True, progress=False)
@@ -202,6 +212,17 @@ def test_fed_channel_feeds_its_mass_reports_it_and_restarts_bitwise(tmp_path):
     assert np.sum(passage["q_s_x1500mm_m2s"] * span) * 0.3 == pytest.approx(np.sum(np.pi / 6 * retired[:, 1] ** 3),
                                                                           rel=1e-5, abs=1e-12)
     assert "q_s_x750mm_m2s" in passage.dtype.names                # and the channel's middle
+    before = (out / cli.PASSAGE).read_bytes()
+    assert cli.main(["plot", str(out), "--window", "0"]) == 2     # refused before anything is written
+    assert (out / cli.PASSAGE).read_bytes() == before
+    cli.plot_run(out, window=0.05)                              # halved windows tile the default ones
+    half = np.atleast_1d(np.genfromtxt(out / cli.PASSAGE, delimiter=",", names=True))
+    assert half.size > passage.size and set(passage["t1_s"]) <= set(half["t1_s"])
+    for k in range(passage.size):
+        inside = (half["t0_s"] >= passage["t0_s"][k]) & (half["t1_s"] <= passage["t1_s"][k])
+        for key in ("fed_q_s_m2s", "q_s_x750mm_m2s", "q_s_x1500mm_m2s"):
+            vol_half = np.sum((half[key] * (half["t1_s"] - half["t0_s"]))[inside])
+            assert vol_half == pytest.approx(passage[key][k] * span[k], rel=1e-5, abs=1e-12), (key, k)
     first = cli.run_scene("stone_cloud", part, steps=40, **kw)["feed"]
     assert 0 < first["fed"] < summary["feed"]["fed"]           # the restart has stones still to feed
     cli.run_scene("stone_cloud", part, restart=True, **kw)
