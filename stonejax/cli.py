@@ -2,7 +2,7 @@
 
   stonejax run SCENE [--out DIR] [--set table.key=value ...] [--steps N | --t-end T]
                [--every K] [--restart [SNAPSHOT]] [--float32]
-  stonejax plot DIR
+  stonejax plot DIR [--window S]
   stonejax demo [--out DIR] [--n N]
 
 ``run`` advances a scene file (a built-in name or a .toml path; ``stonejax.scenes.files``)
