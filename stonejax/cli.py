@@ -537,7 +537,7 @@ def plot_run(folder, window=PASSAGE_WINDOW):
     from . import stats
     from .io.plot import trajectory_png
 
-    if not (isinstance(window, (int, float)) and math.isfinite(window) and window > 0):
+    if isinstance(window, bool) or not (isinstance(window, (int, float)) and math.isfinite(window) and window > 0):
         raise ValueError(f"--window {window!r}: must be a duration > 0 [s], the passage's window")
     folder = pathlib.Path(folder)
     path = folder / TRAJECTORY

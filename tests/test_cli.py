@@ -111,6 +111,9 @@ def test_plot_window_out_of_range_is_one_line_and_writes_nothing(tmp_path, capsy
     err = capsys.readouterr().err.strip()
     assert len(err.splitlines()) == 1 and f"--window {float(window)!r}: must be a duration > 0 [s]" in err
     assert [f.name for f in tmp_path.iterdir()] == ["trajectory.csv"]
+    with pytest.raises(ValueError, match=r"--window True: must be a duration > 0"):   # a flag is not a duration
+        cli.plot_run(tmp_path, window=True)
+    assert [f.name for f in tmp_path.iterdir()] == ["trajectory.csv"]
 
 
 def test_restart_from_another_scene_is_refused(tmp_path, capsys):
