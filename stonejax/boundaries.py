@@ -10,7 +10,9 @@ carry one kind:
                second-order accurate and a Poiseuille profile is exact.
 ``free_slip``  wall; normal velocity 0, zero tangential stress (even reflection).
 ``inflow``     prescribed normal velocity (``Params.inflow``), tangential velocity 0.
-``outflow``    zero pressure at the face, zero-gradient velocity.
+``outflow``    zero-gradient velocity (the face takes the velocity of the face inside it)
+               and the projection's correction zero on the face; no level is held: the
+               pressure of the last cells follows their own water (tests/test_channel.py).
 
 Storage convention (shared by every module): the face-normal component along axis ``d``
 has ``n_d + 1`` entries on a non-periodic axis (both boundary faces are stored) and

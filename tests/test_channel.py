@@ -169,6 +169,77 @@ def test_open_top_lets_the_air_in_where_a_lid_drives_a_return_jet():
     assert back["lid"] > 0.2 * u_mean > 10 * back["open"]
 
 
+def test_open_outlet_takes_the_water_s_own_level_and_lets_a_hump_out():
+    """The outflow face (zero-gradient velocity, the projection's correction zero on it)
+    imposes no level on a supercritical stream (Froude number 2.5). The water enters at
+    its log-law depth and settles at the model's own depth, a few mm higher than the
+    start's; the outlet takes that level instead of holding the start's: the pressure in
+    its last cells rises with it and stays the hydrostatic pressure of their own water
+    column. A hump 0.02 m high laid over the channel's last quarter then leaves through the
+    outlet without sending anything upstream. Measured at 0.03 m cells (water only, 2.4 m),
+    after 2 s: the outlet's depth 4.3 mm above the start's and 0.3 mm from the depth 0.3 m
+    upstream; its bottom pressure 43.4 Pa above the start's (rho g times the rise: 42.2 Pa),
+    within 0.2 % of its column's hydrostatic one; the hump's excess at the outlet 1.6 mm
+    after 0.5 s and 1.0 mm after 0.6 s, 0.25 mm at most upstream of it."""
+    import dataclasses
+
+    import jax.numpy as jnp
+
+    from stonejax.rollout import rollout
+    from stonejax.step import make_step
+
+    r = channel_reach(length=2.4, width=0.09, dx=0.03, diameters=(0.04,), open_ends=True, top="open", bed_law="log",
+                      air=1.5, dtype=jnp.float32)
+    dx, level = float(r.params.dx), r.info["bed_level"]
+    nx, _, nz = r.config.shape
+    g_z = -float(r.params.gravity[2])
+
+    def depth(s):
+        return np.asarray(s.f).mean(axis=1).sum(axis=1) * dx - level
+
+    def hydrostatic(f):                               # of the columns of f, along the last axis
+        rho = float(r.params.rho_l) * f + float(r.params.rho_g) * (1 - f)
+        return np.cumsum((rho * g_z * dx)[..., ::-1], axis=-1)[..., ::-1] - 0.5 * rho * g_z * dx
+
+    # the start's pressure: the hydrostatic one of its own water (the scene's steps at the cells'
+    # centres), so that a rise of the pressure at the outlet is a rise of its water
+    r = dataclasses.replace(r, state=dataclasses.replace(
+        r.state, p=jnp.asarray(hydrostatic(np.asarray(r.state.f)), r.state.p.dtype)))
+    start = depth(r.state)[-1]
+    s = spin_up(r, 2.0).state
+    d = depth(s)
+    i_up = 3 * nx // 4
+    print(f"\ndepth at the start {start:.4f} m; after 2 s at x = 0.6, 1.2, 1.8, 2.1, 2.4 m: "
+          + ", ".join(f"{d[i]:.4f}" for i in (nx // 4, nx // 2, i_up, nx - 11, nx - 1)))
+    assert d[-1] - start > 0.003                      # the stream chose another level at the outlet
+    assert abs(d[-1] - d[-11]) < 0.0005               # the one it has 0.3 m upstream
+    p, hydro = np.asarray(s.p)[-1], hydrostatic(np.asarray(s.f)[-1])    # the last cells: y, z
+    err = np.abs(p - hydro).max() / hydro.max()
+    rise, weight = float((p - np.asarray(r.state.p)[-1])[:, 0].mean()), float(r.params.rho_l) * g_z * (d[-1] - start)
+    print(f"outlet pressure against its column's hydrostatic: {err:.4f} of the bed value; its bottom's rise "
+          f"since the start {rise:.1f} Pa, rho g times its depth's rise {weight:.1f} Pa")
+    assert err < 0.005 and abs(rise / weight - 1) < 0.2
+
+    # the hump: 0.02 m more water over the last quarter, moving with the surface water
+    zc = (np.arange(nz) + 0.5) * dx
+    f, u = np.array(s.f), np.array(s.u[0])
+    for i in range(i_up, nx):
+        eta = level + d[i]
+        f[i] = np.maximum(f[i], np.clip((eta + 0.02 - (zc - dx / 2)) / dx, 0.0, 1.0))
+        k = int(eta // dx)
+        u[i, :, k + 1:k + 3] = u[i, :, k - 1:k]
+    hump = dataclasses.replace(s, f=jnp.asarray(f, s.f.dtype), u=(jnp.asarray(u, s.u[0].dtype),) + s.u[1:])
+    clumps = r.params.stones.clumps
+    water = dataclasses.replace(r.params, stones=dataclasses.replace(
+        r.params.stones, clumps=dataclasses.replace(clumps, mask=jnp.zeros_like(clumps.mask))))
+    excess = []
+    rollout(make_step(r.config), hump, water, round(0.6 / r.dt), chunk=round(0.05 / r.dt),
+            callback=lambda w: excess.append(depth(w) - d))
+    outlet, upstream = excess[-1][-1], max(float(e[i_up - 5]) for e in excess)
+    print(f"the hump's excess at the outlet after 0.6 s {outlet * 1e3:.2f} mm; upstream at most {upstream * 1e3:.2f} mm")
+    assert outlet < 0.1 * 0.02 and upstream < 0.001
+
+
 def test_channel_top_must_be_lid_or_open():
     with pytest.raises(ValueError, match="top = 'roof'"):
         channel_reach(length=0.4, top="roof")

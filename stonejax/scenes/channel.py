@@ -142,11 +142,12 @@ def channel_reach(*, length: float = 2.0, width: float = 0.3, dx: float = 0.02, 
     spheres per cell; ``dem.DEMConfig``), which a run cannot grow: a cloud that packs on the
     bed needs more than one stone. ``open_ends``: instead of a periodic reach, a channel fed
     through its upstream face x = 0 (the 1/7-power profile carrying q over the Manning depth,
-    water below the surface and air above) and open at its downstream face (the pressure held
-    at its initial, hydrostatic value: the outflow of ``boundaries``); the stones meet a wall
-    at x = 0 and leave downstream (``stone_cloud``, with ``stones.feed``). ``top``: the face
-    over the air, ``"lid"`` (a free-slip wall) or ``"open"`` (the atmosphere: the pressure held
-    at its initial value, air free to enter and leave; the outflow of ``boundaries``).
+    water below the surface and air above) and open at its downstream face (the outflow of
+    ``boundaries``: zero-gradient velocity, the pressure following the water there); the
+    stones meet a wall at x = 0 and leave downstream (``stone_cloud``, with ``stones.feed``).
+    ``top``: the face
+    over the air, ``"lid"`` (a free-slip wall) or ``"open"`` (the atmosphere: air free to enter
+    and leave; the outflow of ``boundaries``).
     ``depth``: the water's depth over the bed's base [m] instead of the Manning depth (the
     model's own normal depth, where its bed resists the flow otherwise than the Manning
     estimate: README, the paper's channel). ``bed_law``: how the water meets the bed (module
