@@ -65,6 +65,24 @@ def test_archimedes_for_a_held_stone(name):
     assert max_u < 1e-4                                     # the water stays at rest
 
 
+def test_archimedes_for_a_stone_at_an_open_outlet():
+    """A held sphere in the last cells before an outflow face (x+) in still water: the force
+    is the buoyancy alone. ``ops.gradient`` reads the pressure as zero on an outflow face
+    (the projection's phi = 0 there), a gradient of -2 P / dx on it, 461 kPa/m at the bottom
+    of this box where the water's own is zero; the stone's faces end inside the domain, so
+    none of it reaches the stone."""
+    n, dx = 24, 0.005
+    cfg, params, st = _scene(SPHERE, (n * dx - 0.0205, 0.0593, 0.0604))
+    cfg = dataclasses.replace(cfg, boundaries=(("no_slip", "outflow"),) + WALLS[1:])
+    s = _run(cfg, params, st, 5)
+    F = np.asarray(s.fluid_force[0][0])
+    buoyancy = RHO * G * float(params.stones.clumps.volume[0])
+    print(f"\nforce / buoyancy: {F / buoyancy}")
+    assert int(s.errors) == 0
+    assert F[2] == pytest.approx(buoyancy, rel=1e-9)
+    assert np.all(np.abs(F[:2]) <= 1e-9 * buoyancy)
+
+
 def test_held_sphere_at_a_symmetric_position_has_no_torque():
     cfg, params, st = _scene(SPHERE, (0.0625, 0.0625, 0.0625))
     s = _run(cfg, params, st, 10)
