@@ -456,7 +456,9 @@ def run_scene(scene, out, *, overrides=(), steps=None, t_end=None, every=None, r
     while int(state.step) < total:
         if devices > 1:                              # slabs along x; a no-op where they are already
             state, params = shard_grid(state, cfg, devices), shard_grid(params, cfg, devices)
-        k = min(record, total - int(state.step))
+        # chunks end on multiples of ``record`` (a restart from a run's last snapshot, between
+        # two of them, goes on to the next), so the snapshots keep their steps
+        k = min(record - int(state.step) % record, total - int(state.step))
         try:
             if cloud is None:
                 state = rollout(step, state, params, k, chunk=k)

@@ -76,6 +76,26 @@ def test_restart_is_bitwise_and_a_cfl_error_cuts_dt_and_reruns_the_chunk(tmp_pat
     assert (whole / "trajectory.csv").read_text() == (part / "trajectory.csv").read_text()
 
 
+def test_restart_from_a_run_s_last_snapshot_keeps_the_snapshot_steps(tmp_path):
+    """A run that ended between two snapshots (step 15 of every 10) and is carried on from
+    its last one writes its snapshots at the steps the uninterrupted run does (20, 30), each
+    bitwise equal to that run's."""
+    kw = dict(overrides=["channel.length=1.0"], every=10, float32=True, progress=False)
+    whole, part = tmp_path / "whole", tmp_path / "part"
+    cli.run_scene("one_stone", whole, steps=30, **kw)
+    cli.run_scene("one_stone", part, steps=15, **kw)
+    cli.run_scene("one_stone", part, steps=30, restart=True, **kw)
+    steps = sorted(int(p.stem.split("_")[1]) for p in part.glob("snap_*.h5"))
+    assert steps == [0, 10, 15, 20, 30]
+    for k in (20, 30):
+        with h5py.File(whole / f"snap_{k:08d}.h5", "r") as a, h5py.File(part / f"snap_{k:08d}.h5", "r") as b:
+            names = []
+            a["state"].visititems(lambda n, o: names.append(n) if isinstance(o, h5py.Dataset) else None)
+            assert len(names) > 10
+            for n in names:
+                assert np.array_equal(a["state"][n][()], b["state"][n][()], equal_nan=True), (k, n)
+
+
 @pytest.mark.parametrize("args, needle", [
     (["--set", "channel.foo=1"], "[channel] foo: unknown key"),
     (["--set", "channel.dx=fine"], "[channel] dx = 'fine': must be a number"),
