@@ -270,9 +270,7 @@ def channel_reach(*, length: float = 2.0, width: float = 0.3, dx: float = 0.02, 
     else:
         u0 = prof[None, None, :] * (1.0 - 0.5 * (a_bed + np.roll(a_bed, 1, axis=0)))
         u0 = u0 * q / (np.sum(u0 * f0, axis=2).mean() * dx)
-    # the hydrostatic pressure of the start's own mixture (the density of each cell's liquid
-    # fraction f0), at the cell centres: what the projection holds still water at
-    rho_col = 1000.0 * f0[0, 0] + 1.2 * (1.0 - f0[0, 0])
+    rho_col = np.where(zc < surface, 1000.0, 1.2)
     p_col = np.cumsum((rho_col * -g[2] * dx)[::-1])[::-1] - 0.5 * rho_col * -g[2] * dx
     ds = dem.init_state(cfg.stones, dp, body)
     state = init_state(cfg, params, velocity=(u0, np.zeros(cfg.face_shape(1)), np.zeros(cfg.face_shape(2))),
