@@ -211,3 +211,24 @@ def test_gradient_through_fluid_step_wrt_viscosity():
     g = jax.jit(jax.grad(loss))(mu0)
     fd = (loss(mu0 + h) - loss(mu0 - h)) / (2 * h)
     assert float(g) == pytest.approx(float(fd), rel=1e-6)
+
+
+@pytest.mark.parametrize("tiny", [1e-12, 1e-18])
+def test_a_float32_solve_of_a_nearly_divergence_free_field_converges_as_the_unscaled_one(tiny):
+    """CG's scalars (r.z, p.Ap) scale with the square of the right-hand side: for a nearly
+    divergence-free float32 field they would fall into float32's subnormals (a channel's
+    spin-up reached 1e-36 at ||b|| = 1.5e-10 and diverged there). pcg iterates on b / ||b||,
+    so the solve of a field scaled by ``tiny`` takes the unscaled one's iterations and gives
+    its correction times ``tiny``."""
+    cfg, dx, u, beta = _problem(16, KINDS["walls"], sj.MGPCG())
+    u32 = tuple(c.astype(jnp.float32) for c in u)
+    beta32 = tuple(c.astype(jnp.float32) for c in beta)
+    _, phi, st = project(sj.MGPCG(), u32, beta32, cfg.boundaries, jnp.float32(dx), jnp.float32(0.01))
+    small = tuple(c * jnp.float32(tiny) for c in u32)
+    _, phi_s, st_s = project(sj.MGPCG(), small, beta32, cfg.boundaries, jnp.float32(dx), jnp.float32(0.01))
+    print(f"\niterations {int(st.iterations)} / {int(st_s.iterations)}, residuals {float(st.residual):.2e} / "
+          f"{float(st_s.residual):.2e}")
+    assert phi_s.dtype == jnp.float32 and bool(st.converged) and bool(st_s.converged)
+    assert int(st_s.iterations) == int(st.iterations)
+    np.testing.assert_allclose(np.asarray(phi_s, float) / tiny, np.asarray(phi, float),
+                               atol=1e-5 * float(jnp.max(jnp.abs(phi))))

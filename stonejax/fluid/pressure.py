@@ -153,14 +153,21 @@ def pcg(op, b, precond, rtol, atol, max_iter):
     residual is kept at zero mean after every update. The sum of A p is zero only to
     round-off, and the recurrence would pile that error up as a constant that no iteration
     can remove: in float32, with the sums taken in another order (the grid in two slabs,
-    ``stonejax.sharding``), that alone held the residual at 1e-5 relative, above rtol = 1e-6."""
+    ``stonejax.sharding``), that alone held the residual at 1e-5 relative, above rtol = 1e-6.
+    The iteration solves for b / ||b||, so that its scalars stay far from float32's
+    underflow whatever the size of b."""
     singular = op.singular
     b = _zero_mean(b, singular)
     apply_op, apply_pc = op, precond
     op = lambda v: apply_op(v).astype(v.dtype)
     precond = lambda v: apply_pc(v).astype(v.dtype)
     bnorm = jnp.sqrt(_dot(b, b))
-    tol = jnp.maximum(rtol * bnorm, atol)
+    # the iteration runs on b / ||b||: its scalars (r.z, p.Ap) scale with ||b||^2, and in a
+    # nearly divergence-free float32 step (||b|| ~ 1e-10) they fell to 1e-36, into the
+    # subnormals, where the iteration diverged instead of converging
+    scale = jnp.where(bnorm > 0, bnorm, 1.0).astype(b.dtype)
+    b = b / scale
+    tol = jnp.maximum(rtol * bnorm, atol) / scale
     x = jnp.zeros_like(b)
     r = b
     z = _zero_mean(precond(r), singular)
@@ -184,9 +191,8 @@ def pcg(op, b, precond, rtol, atol, max_iter):
         return k + 1, x, r, p, rz_new
 
     k, x, r, _, _ = jax.lax.while_loop(cond, body, (jnp.int32(0), x, r, p, rz))
-    rnorm = jnp.sqrt(_dot(r, r))
-    rel = rnorm / jnp.where(bnorm == 0, 1.0, bnorm)
-    return _zero_mean(x, singular), SolveStats(k, rel, rnorm <= tol)
+    rel = jnp.sqrt(_dot(r, r))                   # ||r|| / ||b||, the system being scaled
+    return _zero_mean(x * scale, singular), SolveStats(k, rel, rel <= tol)
 
 
 class JacobiPCG(PressureSolver):
