@@ -8,13 +8,13 @@ CFL bit, and the fixed-step sampling cannot cut dt.
 Asserted: the water carries the paper's q within 7 % at the release (measured 0.476 m2/s: the
 model runs below the law by the layer under its first face and above it by the column's 4 %,
 tests/test_rough_bed.py); the stones move at more than 1.4 m/s over their first second
-(measured 1.88; from the start's 1/7-power profile over the resolved bed they moved at 0.7);
+(measured 1.88-1.89; from the start's 1/7-power profile over the resolved bed they moved at 0.7);
 no error bit but the air's CFL bit (Known limits); every profile of the statistics module is
 finite; and over the second second the forces on the stones balance their weight within 10 %
 (``stats.force_balance``, the stones' mean acceleration over their weight: the record's
 contact force is exact bookkeeping of the DEM's momentum, tests/test_stats.py, so this
 asserts a statistically steady state in which the water's force and the contacts carry the
-stones' weight; measured 2.3 %)."""
+stones' weight; measured 1.1-2.3 %, builds apart in round-off)."""
 import numpy as np
 import jax.numpy as jnp
 import pytest
