@@ -9,7 +9,7 @@ import pytest
 from stonejax import stats
 from stonejax.fluid.les import KARMAN
 from stonejax.scenes import channel
-from stonejax.scenes.channel import channel_reach, log_law_depth, manning_depth, spin_up
+from stonejax.scenes.channel import channel_reach, column_pressure, log_law_depth, manning_depth, spin_up
 
 
 def test_manning_depth_against_the_wide_channel_closed_form():
@@ -198,8 +198,7 @@ def test_open_outlet_takes_the_water_s_own_level_and_lets_a_hump_out():
         return np.asarray(s.f).mean(axis=1).sum(axis=1) * dx - level
 
     def hydrostatic(f):                               # of the columns of f, along the last axis
-        rho = float(r.params.rho_l) * f + float(r.params.rho_g) * (1 - f)
-        return np.cumsum((rho * g_z * dx)[..., ::-1], axis=-1)[..., ::-1] - 0.5 * rho * g_z * dx
+        return column_pressure(float(r.params.rho_l) * f + float(r.params.rho_g) * (1 - f), g_z, dx)
 
     # the start's pressure: the hydrostatic one of its own water (the scene's steps at the cells'
     # centres), so that a rise of the pressure at the outlet is a rise of its water

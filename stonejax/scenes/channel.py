@@ -116,6 +116,14 @@ def cells_along(extent: float, dx: float) -> int:
     return round(extent / dx)
 
 
+def column_pressure(rho, g_z: float, dx: float) -> np.ndarray:
+    """The hydrostatic pressure [Pa] at the cell centres of columns of density ``rho``
+    [kg/m^3] along the last axis (z up, cells of ``dx`` [m]), zero at the top face, under
+    gravity ``g_z`` [m/s^2] (> 0, downward)."""
+    w = np.asarray(rho, float) * g_z * dx
+    return np.cumsum(w[..., ::-1], axis=-1)[..., ::-1] - 0.5 * w
+
+
 def channel_reach(*, length: float = 2.0, width: float = 0.3, dx: float = 0.02, slope: float = 1 / 20,
                   discharge: float = 0.5, channel_width: float = 1.0, bed_radius=(0.015, 0.025),
                   top_range: float = 0.02, air: float = 0.5, shapes=("compact",), diameters=(0.06,),
@@ -271,7 +279,7 @@ def channel_reach(*, length: float = 2.0, width: float = 0.3, dx: float = 0.02, 
         u0 = prof[None, None, :] * (1.0 - 0.5 * (a_bed + np.roll(a_bed, 1, axis=0)))
         u0 = u0 * q / (np.sum(u0 * f0, axis=2).mean() * dx)
     rho_col = np.where(zc < surface, 1000.0, 1.2)
-    p_col = np.cumsum((rho_col * -g[2] * dx)[::-1])[::-1] - 0.5 * rho_col * -g[2] * dx
+    p_col = column_pressure(rho_col, -g[2], dx)
     ds = dem.init_state(cfg.stones, dp, body)
     state = init_state(cfg, params, velocity=(u0, np.zeros(cfg.face_shape(1)), np.zeros(cfg.face_shape(2))),
                        pressure=np.broadcast_to(p_col, cfg.shape), liquid=f0, stones=ds)
