@@ -24,39 +24,51 @@ def _safe(x):
 
 
 def _volume_sorted(m1, m2, m3, a):
-    """Volume below the plane for 0 <= m1 <= m2 <= m3, m1 + m2 + m3 = 1, 0 <= a <= 1/2."""
+    """Volume below the plane for 0 <= m1 <= m2 <= m3, m1 + m2 + m3 = 1, 0 <= a <= 1/2: the
+    region's numerator and denominator are chosen first, then divided once."""
     m12 = m1 + m2
-    v1 = a**3 / _safe(6 * m1 * m2 * m3)
-    v2 = a * (a - m1) / _safe(2 * m2 * m3) + m1**2 / _safe(6 * m2 * m3)
-    v3 = (a**2 * (3 * m12 - a) + m1**2 * (m1 - 3 * a) + m2**2 * (m2 - 3 * a)) / _safe(6 * m1 * m2 * m3)
-    v4a = (a**2 * (3 - 2 * a) + m1**2 * (m1 - 3 * a) + m2**2 * (m2 - 3 * a) + m3**2 * (m3 - 3 * a)) \
-        / _safe(6 * m1 * m2 * m3)
-    v4b = (2 * a - m12) / _safe(2 * m3)
-    return jnp.where(a < m1, v1, jnp.where(a < m2, v2, jnp.where(a < jnp.minimum(m12, m3), v3,
-                                                                  jnp.where(m3 < m12, v4a, v4b))))
+    p123 = 6 * m1 * m2 * m3
+    r1, r2, r3 = a < m1, a < m2, a < jnp.minimum(m12, m3)
+    cube = m1**2 * (m1 - 3 * a) + m2**2 * (m2 - 3 * a)
+    num = jnp.where(r1, a**3, jnp.where(r2, 3 * a * (a - m1) + m1**2, jnp.where(
+        r3, a**2 * (3 * m12 - a) + cube, jnp.where(
+            m3 < m12, a**2 * (3 - 2 * a) + cube + m3**2 * (m3 - 3 * a), 2 * a - m12))))
+    den = jnp.where(r1, p123, jnp.where(r2, 6 * m2 * m3, jnp.where(r3 | (m3 < m12), p123, 2 * m3)))
+    return num / _safe(den)
+
+
+def _comps(m):
+    """The normal as three arrays: a 3-tuple as given, an (..., 3) array split along its last
+    axis. The geometry runs on the three components apart: XLA's CPU loops then stay
+    vectorised over the cells, where an (..., 3) layout makes every fused loop step through
+    the components one element at a time."""
+    if isinstance(m, (tuple, list)):
+        return tuple(m)
+    return (m[..., 0], m[..., 1], m[..., 2])
 
 
 def _sorted3(m):
-    """The components of m (..., 3) in ascending order, as three arrays: a min/max network,
-    the same values as ``jnp.sort`` (each output is one of the inputs) at a small fraction of
-    its cost on the CPU, where XLA's sort calls a comparator per element."""
-    a, b, c = m[..., 0], m[..., 1], m[..., 2]
+    """The components of m ((..., 3) or a 3-tuple) in ascending order, as three arrays: a
+    min/max network, the same values as ``jnp.sort`` (each output is one of the inputs) at a
+    small fraction of its cost on the CPU, where XLA's sort calls a comparator per element."""
+    a, b, c = _comps(m)
     lo_ab, hi_ab = jnp.minimum(a, b), jnp.maximum(a, b)
     return (jnp.minimum(lo_ab, c), jnp.maximum(lo_ab, jnp.minimum(hi_ab, c)), jnp.maximum(hi_ab, c))
 
 
 def _normalise(m, alpha):
-    """Reflect to m >= 0 (shifting alpha) and scale to sum 1. m: (..., 3)."""
-    alpha = alpha - jnp.sum(jnp.minimum(m, 0.0), axis=-1)
-    m = jnp.abs(m)
-    s = jnp.sum(m, axis=-1)
+    """Reflect to m >= 0 (shifting alpha) and scale to sum 1. m: a 3-tuple of arrays."""
+    alpha = alpha - (jnp.minimum(m[0], 0.0) + jnp.minimum(m[1], 0.0) + jnp.minimum(m[2], 0.0))
+    m = tuple(jnp.abs(c) for c in m)
+    s = m[0] + m[1] + m[2]
     s = jnp.where(s > 0, s, 1.0)
-    return m / s[..., None], alpha / s
+    return tuple(c / s for c in m), alpha / s
 
 
 def plane_volume(m, alpha):
-    """Fraction of the unit cube where m . x <= alpha. m: (..., 3), alpha: (...)."""
-    m, a = _normalise(m, alpha)
+    """Fraction of the unit cube where m . x <= alpha. m: (..., 3) or a 3-tuple of (...)
+    arrays, alpha: (...)."""
+    m, a = _normalise(_comps(m), alpha)
     a = jnp.clip(a, 0.0, 1.0)
     upper = a > 0.5
     ah = jnp.where(upper, 1.0 - a, a)
@@ -93,13 +105,14 @@ def _alpha_sorted(m1, m2, m3, v):
 
 
 def plane_alpha(m, f):
-    """alpha such that plane_volume(m, alpha) = f, for 0 < f < 1: the closed-form inverse
+    """alpha such that plane_volume(m, alpha) = f, for 0 < f < 1 (m as in ``plane_volume``): the closed-form inverse
     (``_alpha_sorted``), then one Newton step from it held constant, so the value is exact to
     round-off and the derivative is the implicit-function one, d alpha / d f = 1 / (dV / d alpha)."""
-    lo = jnp.sum(jnp.minimum(m, 0.0), axis=-1)
-    hi = jnp.sum(jnp.maximum(m, 0.0), axis=-1)
+    m = _comps(m)
+    lo = jnp.minimum(m[0], 0.0) + jnp.minimum(m[1], 0.0) + jnp.minimum(m[2], 0.0)
+    hi = jnp.maximum(m[0], 0.0) + jnp.maximum(m[1], 0.0) + jnp.maximum(m[2], 0.0)
     m_c, f_c = jax.lax.stop_gradient(m), jax.lax.stop_gradient(f)
-    s = jnp.sum(jnp.abs(m_c), axis=-1)
+    s = jnp.abs(m_c[0]) + jnp.abs(m_c[1]) + jnp.abs(m_c[2])
     upper = f_c > 0.5
     a = _alpha_sorted(*_sorted3(_normalise(m_c, f_c)[0]), jnp.where(upper, 1.0 - f_c, f_c))
     a = jnp.where(upper, 1.0 - a, a)

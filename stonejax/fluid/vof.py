@@ -53,7 +53,10 @@ from .plic import plane_alpha, plane_volume
 
 class VOFScheme(eqx.Module):
     """Liquid volume (in cell volumes) that leaves a donor cell through one face in a sweep.
-    Subclasses name the interface normal they use, ``normal``: "youngs" or "myc"."""
+    Subclasses name the interface normal they use, ``normal``: "youngs" or "myc", and
+    whether their flux receives it at unit L1 norm, ``unit_normal``."""
+
+    unit_normal = False
 
     def __check_init__(self):
         if self.normal not in ("youngs", "myc"):
@@ -62,9 +65,10 @@ class VOFScheme(eqx.Module):
     @abc.abstractmethod
     def flux(self, courant, upper, f_donor, f_acceptor, grad, d):
         """Args (arrays on the faces): |C|; whether the face is the donor's upper face along
-        the sweep axis ``d``; the donor's and the acceptor's fractions; the donor's Youngs
-        gradient of f (three arrays). Returns the crossing volume, in [max(0, |C| - (1 -
-        f_donor)), min(|C|, f_donor)]."""
+        the sweep axis ``d``; the donor's and the acceptor's fractions; the donor's
+        interface gradient of f (``normal``'s, at unit L1 norm with ``unit_normal``: three
+        arrays). Returns the crossing volume, in [max(0, |C| - (1 - f_donor)), min(|C|,
+        f_donor)]."""
 
 
 def _weight(grad, d):
@@ -127,19 +131,24 @@ class PLIC(VOFScheme):
 
     eps: float = 1e-10
     normal: str = eqx.field(default="myc", static=True)
+    # the geometry below reads the normal's components many times: divided by its L1 norm
+    # at the cells, XLA holds them in memory, computed once per cell, where it would
+    # otherwise repeat the stencil in every fused loop that reads them (on the CPU, 64^2 and
+    # the channel's 100 x 15 x 15 cells: the PLIC sweep in 0.6 and 0.3-0.7 of the time)
+    unit_normal = True
 
     def flux(self, courant, upper, f_donor, f_acceptor, grad, d):
-        m = jnp.stack([-g for g in grad], axis=-1)  # points from liquid to gas
-        has_normal = jnp.sum(jnp.abs(m), axis=-1) > 0
+        m = tuple(-g for g in grad)  # points from liquid to gas, one array per component
+        has_normal = (jnp.abs(m[0]) + jnp.abs(m[1]) + jnp.abs(m[2])) > 0
         active = (f_donor > self.eps) & (f_donor < 1 - self.eps) & has_normal
         fs = jnp.where(active, f_donor, 0.5)
-        m = jnp.where(has_normal[..., None], m, jnp.asarray([1.0, 0.0, 0.0], m.dtype))
+        m = tuple(jnp.where(has_normal, g, 1.0 if k == 0 else 0.0) for k, g in enumerate(m))
         alpha = plane_alpha(m, fs)
         c = courant
-        md = m[..., d]
+        md = m[d]
         # the swept slab, rescaled to a unit cube: x_d = 1 - c + c x' (upper) or c x' (lower)
         alpha_s = jnp.where(upper, alpha - md * (1 - c), alpha)
-        m_s = m.at[..., d].set(md * c)
+        m_s = tuple(md * c if k == d else g for k, g in enumerate(m))
         vol = _bounded(c * plane_volume(m_s, alpha_s), c, fs)
         return jnp.where(active, vol, f_donor * c)
 
@@ -236,11 +245,17 @@ def _mixed_youngs_centred(active, nb):
     return tuple(jnp.where(use_youngs, y, c) for y, c in zip(youngs, best))
 
 
-def _interface_gradient(normal, fp, shape, kinds):
+def _interface_gradient(normal, fp, shape, kinds, unit=False):
     """Gradient of f (pointing into the liquid) at the cells of ``shape`` padded by one
-    layer, from f padded by two; ``normal`` is "youngs" or "myc"."""
+    layer, from f padded by two; ``normal`` is "youngs" or "myc"; ``unit``: scaled to unit
+    L1 norm where it is not zero (its direction is unchanged)."""
     active, nb = _neighbours(fp, shape, kinds)
-    return _youngs(active, nb) if normal == "youngs" else _mixed_youngs_centred(active, nb)
+    grads = _youngs(active, nb) if normal == "youngs" else _mixed_youngs_centred(active, nb)
+    if not unit:
+        return grads
+    l1 = jnp.abs(grads[0]) + jnp.abs(grads[1]) + jnp.abs(grads[2])
+    l1 = jnp.where(l1 > 0, l1, 1.0)
+    return tuple(g / l1 for g in grads)
 
 
 def _sweep(scheme, f, courant, dilatation, d, kinds, inflow_fraction, residual):
@@ -248,7 +263,7 @@ def _sweep(scheme, f, courant, dilatation, d, kinds, inflow_fraction, residual):
     shape = f.shape
     fp = _pad_fraction(f, kinds, inflow_fraction, 2)
     # interface normal at cell centres, on the field padded by one layer
-    grads = _interface_gradient(scheme.normal, fp, shape, kinds)
+    grads = _interface_gradient(scheme.normal, fp, shape, kinds, scheme.unit_normal)
     length = list(shape)
     if kinds[d][0] != PERIODIC:
         length[d] += 1
