@@ -214,3 +214,35 @@ def test_plic_translates_a_plane_exactly():
     exact = _plane_fractions(shape, m, c0 + steps * (m[0] * u[0] + m[1] * u[1]))
     inner = (slice(18, n - 18), slice(18, n - 18))
     assert float(np.abs(np.asarray(f)[inner] - exact[inner]).max()) <= 1e-9
+
+
+@pytest.mark.parametrize("scheme", SCHEMES)
+def test_a_float32_sweep_follows_the_float64_one(scheme):
+    """A ball (fractions by 8^3 sub-samples, down to 2e-3 at its rim; ten empty and ten full
+    cells set to 3e-8 and 1 - 3e-8) carried 4 steps by a uniform oblique velocity in a
+    periodic box, in float32 and in float64: the float32 fractions are finite and within 1e-5
+    of the float64 ones (THINC gave NaN in float32 before its tanh was clipped by a margin
+    the dtype resolves)."""
+    n, s = 16, 8
+    x = (np.arange(n * s) + 0.5) / s
+    X, Y, Z = np.meshgrid(x, x, x, indexing="ij")
+    inside = (X - 7.6) ** 2 + (Y - 8.3) ** 2 + (Z - 8.1) ** 2 < 5.2**2
+    f0 = inside.reshape(n, s, n, s, n, s).mean(axis=(1, 3, 5))
+    rng = np.random.default_rng(0)
+    f0.flat[rng.choice(np.flatnonzero(f0 == 1), 10, replace=False)] = 1 - 3e-8
+    f0.flat[rng.choice(np.flatnonzero(f0 == 0), 10, replace=False)] = 3e-8
+    flux = {"plic": sj.fluid.vof.PLIC(), "thinc": sj.fluid.vof.THINC(),
+            "donor_acceptor": sj.fluid.vof.DonorAcceptor()}[scheme]
+    kinds = (P, P, P)
+    advect = jax.jit(sj.fluid.vof.advect_fraction, static_argnums=(0, 5))
+    out = {}
+    for dtype in (jnp.float64, jnp.float32):
+        vel = tuple(jnp.full((n, n, n), c, dtype) for c in (0.21, 0.13, -0.17))
+        f = jnp.asarray(f0, dtype)
+        for k in range(4):
+            f = advect(flux, f, vel, 1.0, 1.0, kinds, {}, k % 2 == 1)
+        assert f.dtype == dtype
+        out[dtype] = np.asarray(f, np.float64)
+    err = float(np.abs(out[jnp.float32] - out[jnp.float64]).max())
+    print(f"{scheme}: float32 against float64 after 4 steps, max |df| = {err:.1e}")
+    assert np.isfinite(out[jnp.float32]).all() and err <= 1e-5
