@@ -13,21 +13,24 @@ def device():
             "xla_flags": os.environ.get("XLA_FLAGS", "")}
 
 
-def time_scan(step, state, params, steps):
+def time_scan(step, state, params, steps, repeats=1):
     """(compile s, run s, final state) of a jitted scan of ``steps`` calls of ``step``: the
-    first call's time less the second's (compilation), and the second's (the run), each
-    timed to ``block_until_ready``."""
+    first call's time less the second's (compilation), and the best of ``repeats`` further
+    calls (the run), each timed to ``block_until_ready``; each call starts from the last's
+    state."""
     # params an argument, not a constant of the program: XLA would fold a scene's tables into it
     run = jax.jit(lambda s, p: jax.lax.scan(lambda c, _: (step(c, p), None), s, None, length=steps)[0])
     t0 = time.perf_counter()
     out = run(state, params)
     jax.block_until_ready(out)
     first = time.perf_counter() - t0
-    t0 = time.perf_counter()
-    out = run(out, params)
-    jax.block_until_ready(out)
-    wall = time.perf_counter() - t0
-    return first - wall, wall, out
+    walls = []
+    for _ in range(max(int(repeats), 1)):
+        t0 = time.perf_counter()
+        out = run(out, params)
+        jax.block_until_ready(out)
+        walls.append(time.perf_counter() - t0)
+    return first - walls[0], min(walls), out
 
 
 def figure():

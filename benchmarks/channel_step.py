@@ -4,8 +4,8 @@ DEM substeps and the balanced fluid force, the channel's) at one or more cell si
 
 Measures, per cell size, the compile time (first call of a jitted scan of ``--steps`` steps,
 compilation included) apart from the run time (second call, timed with
-``block_until_ready``), the time per step and the throughput in Mcell-steps/s, for the
-coupled step, for the same step with the stone held (no DEM substeps: the fluid's share), and
+``block_until_ready``; the best of ``--repeat`` such calls), the time per step and the
+throughput in Mcell-steps/s, for the coupled step, for the same step with the stone held (no DEM substeps: the fluid's share), and
 for the coupled step with the volume force alone (the balanced force evaluates the exchange
 force too: its cost), and for the coupled step under the log bed law (``bed_law = "log"``: the
 wall law and the mixing length's eddy viscosity; its own reach, at that law's shallower
@@ -14,7 +14,8 @@ No peer runs this scene: jax-cfd has no
 free surface or stones, LIGGGHTS no fluid (``fluid_step.py`` and ``dem_throughput.py`` time
 the two halves against them).
 
-Run:  python benchmarks/channel_step.py [--dx 0.02] [--length 2.0] [--steps 50] [--float64]
+Run:  python benchmarks/channel_step.py [--dx 0.02] [--length 2.0] [--steps 50] [--repeat 1]
+                                        [--float64]
 
 Prints one JSON line per measurement and, last, one JSON object with the device and all
 results.
@@ -38,6 +39,7 @@ def main():
     ap.add_argument("--length", type=float, default=2.0, help="reach length [m]")
     ap.add_argument("--width", type=float, default=0.3, help="reach width [m]")
     ap.add_argument("--steps", type=int, default=50)
+    ap.add_argument("--repeat", type=int, default=1, help="timed scans per case; the best is reported")
     ap.add_argument("--float64", action="store_true")
     args = ap.parse_args()
     if args.float64:
@@ -57,9 +59,10 @@ def main():
                     "coupled_log_bed": (log, log.config)}
         for name, (reach, cfg) in variants.items():
             cells = int(jnp.prod(jnp.asarray(cfg.shape)))
-            compile_s, wall, out = time_scan(make_step(cfg), reach.state, reach.params, args.steps)
+            compile_s, wall, out = time_scan(make_step(cfg), reach.state, reach.params, args.steps,
+                                             args.repeat)
             row = {"case": name, "dx": dx, "cells": list(cfg.shape), "n_sub": cfg.stones.n_sub,
-                   "dtype": str(jnp.dtype(dtype)), "steps": args.steps, "compile_s": round(compile_s, 2),
+                   "dtype": str(jnp.dtype(dtype)), "steps": args.steps, "repeats": args.repeat, "compile_s": round(compile_s, 2),
                    "run_s": round(wall, 3), "ms_per_step": round(1e3 * wall / args.steps, 2),
                    "mcell_steps_per_s": round(cells * args.steps / wall / 1e6, 3),
                    "errors": int(out.errors)}
