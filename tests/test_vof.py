@@ -223,11 +223,8 @@ def test_a_float32_sweep_follows_the_float64_one(scheme):
     periodic box, in float32 and in float64: the float32 fractions are finite and within 1e-5
     of the float64 ones (THINC gave NaN in float32 before its tanh was clipped by a margin
     the dtype resolves)."""
-    n, s = 16, 8
-    x = (np.arange(n * s) + 0.5) / s
-    X, Y, Z = np.meshgrid(x, x, x, indexing="ij")
-    inside = (X - 7.6) ** 2 + (Y - 8.3) ** 2 + (Z - 8.1) ** 2 < 5.2**2
-    f0 = inside.reshape(n, s, n, s, n, s).mean(axis=(1, 3, 5))
+    n = 16
+    f0 = _ball(n)
     rng = np.random.default_rng(0)
     f0.flat[rng.choice(np.flatnonzero(f0 == 1), 10, replace=False)] = 1 - 3e-8
     f0.flat[rng.choice(np.flatnonzero(f0 == 0), 10, replace=False)] = 3e-8
@@ -246,3 +243,39 @@ def test_a_float32_sweep_follows_the_float64_one(scheme):
     err = float(np.abs(out[jnp.float32] - out[jnp.float64]).max())
     print(f"{scheme}: float32 against float64 after 4 steps, max |df| = {err:.1e}")
     assert np.isfinite(out[jnp.float32]).all() and err <= 1e-5
+
+
+def _ball(n=16, centre=(7.6, 8.3, 8.1), radius=5.2, s=8):
+    x = (np.arange(n * s) + 0.5) / s
+    X, Y, Z = np.meshgrid(x, x, x, indexing="ij")
+    inside = (X - centre[0]) ** 2 + (Y - centre[1]) ** 2 + (Z - centre[2]) ** 2 < radius**2
+    return inside.reshape(n, s, n, s, n, s).mean(axis=(1, 3, 5))
+
+
+def test_plic_gathers_its_mixed_faces_with_the_values_gradient_and_vmap_of_every_face():
+    """PLIC computes the geometry on the mixed donors' faces gathered (when they are at most
+    ``gather_share`` of the faces) or at every face: the same fractions after a step, the
+    same gradient of a sweep with respect to f, and under vmap (where ``lax.cond`` computes
+    both) the same as one at a time; a field with more mixed cells than the share takes the
+    every-face branch."""
+    ball = jnp.asarray(_ball())                          # 450 of 4096 cells mixed: 11 %
+    noisy = jnp.asarray(np.random.default_rng(1).uniform(0.0, 1.0, ball.shape))   # all mixed
+    vel = tuple(jnp.full(ball.shape, c) for c in (0.21, 0.13, -0.17))
+    kinds = (P, P, P)
+    gather, every = sj.fluid.vof.PLIC(), sj.fluid.vof.PLIC(gather_share=0.0)
+    assert gather.gather_share == 0.25 and float(jnp.mean((ball > 0) & (ball < 1))) < 0.25
+    step = {s: jax.jit(lambda f, s=s: sj.fluid.vof.advect_fraction(s, f, vel, 1.0, 1.0, kinds, {}, False))
+            for s in (gather, every)}
+    for f0 in (ball, noisy):
+        assert float(jnp.max(jnp.abs(step[gather](f0) - step[every](f0)))) <= 1e-15
+    batched = jax.jit(jax.vmap(step[gather]))(jnp.stack([ball, noisy]))
+    assert float(jnp.max(jnp.abs(batched[0] - step[every](ball)))) <= 1e-15
+    assert float(jnp.max(jnp.abs(batched[1] - step[every](noisy)))) <= 1e-15
+    weight = jnp.asarray(np.random.default_rng(2).normal(size=ball.shape))
+    dil, res = (ball >= 0.5).astype(ball.dtype), jnp.zeros_like(ball)
+    sweep = lambda s: lambda f: jnp.sum(weight * sj.fluid.vof._sweep(s, f, vel[0], dil, 0, kinds, {}, res))
+    grads = [jax.jit(jax.grad(sweep(s)))(ball) for s in (gather, every)]
+    assert float(jnp.max(jnp.abs(grads[0]))) > 0.1
+    assert float(jnp.max(jnp.abs(grads[0] - grads[1]))) <= 1e-12
+    with pytest.raises(ValueError, match=r"PLIC.gather_share = 1.5: must be in \[0, 1\]"):
+        sj.fluid.vof.PLIC(gather_share=1.5)

@@ -130,30 +130,68 @@ class PLIC(VOFScheme):
     """Geometric flux of the piecewise-linear interface: the interface normal (``normal``:
     "myc", the mixed Youngs-centred estimate, or "youngs"), the plane through
     the donor holding its fraction (``plic.plane_alpha``), and the exact liquid volume in
-    the swept part of the donor (``plic.plane_volume``)."""
+    the swept part of the donor (``plic.plane_volume``).
+
+    Only faces whose donor is mixed (eps < f < 1 - eps, with a normal; eps is ``eps`` or 16
+    ulps of the dtype, the larger) need the geometry; every other face carries f_donor |C|. A sweep gathers its mixed donors' faces
+    into arrays of ``gather_share`` of the faces, computes the geometry there and scatters it
+    back, and computes it at every face instead where more are mixed (``lax.cond``: the
+    values are the same, the cost follows the surface). ``gather_share`` 0 or 1: every face,
+    always."""
 
     eps: float = 1e-10
     normal: str = eqx.field(default="myc", static=True)
+    gather_share: float = eqx.field(default=0.25, static=True)
     # the geometry below reads the normal's components many times: divided by its L1 norm
     # at the cells, XLA holds them in memory, computed once per cell, where it would
     # otherwise repeat the stencil in every fused loop that reads them (on the CPU, 64^2 and
     # the channel's 100 x 15 x 15 cells: the PLIC sweep in 0.6 and 0.3-0.7 of the time)
     unit_normal = True
 
+    def __check_init__(self):
+        super().__check_init__()
+        if not 0.0 <= self.gather_share <= 1.0:
+            raise ValueError(f"PLIC.gather_share = {self.gather_share!r}: must be in [0, 1]")
+
     def flux(self, courant, upper, f_donor, f_acceptor, grad, d):
         m = tuple(-g for g in grad)  # points from liquid to gas, one array per component
         has_normal = (jnp.abs(m[0]) + jnp.abs(m[1]) + jnp.abs(m[2])) > 0
-        active = (f_donor > self.eps) & (f_donor < 1 - self.eps) & has_normal
+        # a donor within eps of empty or full carries f_donor |C|, which differs from its
+        # geometric flux by at most min(f, 1 - f): eps at least 16 ulps of the dtype (1 - 1e-10
+        # is 1 in float32, whose transport leaves a third of the channel's cells within 1e-7
+        # of 0 or 1; within 2e-6, the interface's 4-9 %)
+        eps = max(self.eps, 16 * float(jnp.finfo(jnp.result_type(f_donor)).eps))
+        active = (f_donor > eps) & (f_donor < 1 - eps) & has_normal
         fs = jnp.where(active, f_donor, 0.5)
         m = tuple(jnp.where(has_normal, g, 1.0 if k == 0 else 0.0) for k, g in enumerate(m))
-        alpha = plane_alpha(m, fs)
-        c = courant
-        md = m[d]
-        # the swept slab, rescaled to a unit cube: x_d = 1 - c + c x' (upper) or c x' (lower)
-        alpha_s = jnp.where(upper, alpha - md * (1 - c), alpha)
-        m_s = tuple(md * c if k == d else g for k, g in enumerate(m))
-        vol = _bounded(c * plane_volume(m_s, alpha_s), c, fs)
-        return jnp.where(active, vol, f_donor * c)
+        upwind = f_donor * courant
+        size = active.size
+        cap = int(self.gather_share * size)
+        if not 0 < cap < size:
+            return jnp.where(active, _swept_volume(courant, upper, fs, m, d), upwind)
+
+        def everywhere(_):
+            return jnp.where(active, _swept_volume(courant, upper, fs, m, d), upwind)
+
+        def gathered(_):
+            # the mixed faces first; the slots left over read the last face and are dropped
+            idx = jnp.nonzero(active.ravel(), size=cap, fill_value=size)[0]
+            take = lambda a: a.ravel().at[idx].get(mode="clip")
+            vol = _swept_volume(take(courant), take(upper), take(fs), tuple(take(g) for g in m), d)
+            return upwind.ravel().at[idx].set(vol, mode="drop").reshape(upwind.shape)
+
+        return jax.lax.cond(jnp.sum(active) <= cap, gathered, everywhere, None)
+
+
+def _swept_volume(c, upper, fs, m, d):
+    """Liquid volume (in donor volumes) in the part |C| of a donor of fraction fs that
+    crosses its upper (``upper``) or lower face along d, under the plane of normal m."""
+    alpha = plane_alpha(m, fs)
+    md = m[d]
+    # the swept slab, rescaled to a unit cube: x_d = 1 - c + c x' (upper) or c x' (lower)
+    alpha_s = jnp.where(upper, alpha - md * (1 - c), alpha)
+    m_s = tuple(md * c if k == d else g for k, g in enumerate(m))
+    return _bounded(c * plane_volume(m_s, alpha_s), c, fs)
 
 
 def _pad_fraction(f, kinds, inflow_fraction, width):
