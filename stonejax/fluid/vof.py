@@ -158,8 +158,8 @@ class PLIC(VOFScheme):
         has_normal = (jnp.abs(m[0]) + jnp.abs(m[1]) + jnp.abs(m[2])) > 0
         # a donor within eps of empty or full carries f_donor |C|, which differs from its
         # geometric flux by at most min(f, 1 - f): eps at least 16 ulps of the dtype (1 - 1e-10
-        # is 1 in float32, whose transport leaves a third of the channel's cells within 1e-7
-        # of 0 or 1; within 2e-6, the interface's 4-9 %)
+        # is 1 in float32, whose round-off leaves 38-40 % of the cloud reach's cells with
+        # 1e-10 < f < 1 - 1e-10, and 6-9 % with 1e-6 < f < 1 - 1e-6)
         eps = max(self.eps, 16 * float(jnp.finfo(jnp.result_type(f_donor)).eps))
         active = (f_donor > eps) & (f_donor < 1 - eps) & has_normal
         fs = jnp.where(active, f_donor, 0.5)
