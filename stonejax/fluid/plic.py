@@ -105,9 +105,10 @@ def _alpha_sorted(m1, m2, m3, v):
 
 
 def plane_alpha(m, f):
-    """alpha such that plane_volume(m, alpha) = f, for 0 < f < 1 (m as in ``plane_volume``): the closed-form inverse
-    (``_alpha_sorted``), then one Newton step from it held constant, so the value is exact to
-    round-off and the derivative is the implicit-function one, d alpha / d f = 1 / (dV / d alpha)."""
+    """alpha such that plane_volume(m, alpha) = f, for 0 < f < 1 (m as in ``plane_volume``):
+    the closed-form inverse (``_alpha_sorted``), then one Newton step from it held constant,
+    so the value is exact to round-off and the derivative is the implicit-function one,
+    d alpha / d f = 1 / (dV / d alpha)."""
     m = _comps(m)
     lo = jnp.minimum(m[0], 0.0) + jnp.minimum(m[1], 0.0) + jnp.minimum(m[2], 0.0)
     hi = jnp.maximum(m[0], 0.0) + jnp.maximum(m[1], 0.0) + jnp.maximum(m[2], 0.0)

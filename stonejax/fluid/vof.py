@@ -133,10 +133,11 @@ class PLIC(VOFScheme):
     the swept part of the donor (``plic.plane_volume``).
 
     Only faces whose donor is mixed (eps < f < 1 - eps, with a normal; eps is ``eps`` or 16
-    ulps of the dtype, the larger) need the geometry; every other face carries f_donor |C|. A sweep gathers its mixed donors' faces
-    into arrays of ``gather_share`` of the faces, computes the geometry there and scatters it
-    back, and computes it at every face instead where more are mixed (``lax.cond``: the
-    values are the same, the cost follows the surface). ``gather_share`` 0 or 1: every face,
+    ulps of the dtype, the larger) need the geometry; every other face carries f_donor |C|.
+    A sweep gathers its mixed donors' faces into arrays of ``gather_share`` of the faces,
+    computes the geometry there and scatters it back, and computes it at every face instead
+    where more are mixed (``lax.cond``: the values are the same, the cost follows the
+    surface; under ``jax.vmap`` both branches run). ``gather_share`` 0 or 1: every face,
     always."""
 
     eps: float = 1e-10
@@ -167,11 +168,12 @@ class PLIC(VOFScheme):
         upwind = f_donor * courant
         size = active.size
         cap = int(self.gather_share * size)
-        if not 0 < cap < size:
-            return jnp.where(active, _swept_volume(courant, upper, fs, m, d), upwind)
 
         def everywhere(_):
             return jnp.where(active, _swept_volume(courant, upper, fs, m, d), upwind)
+
+        if not 0 < cap < size:
+            return everywhere(None)
 
         def gathered(_):
             # the mixed faces first; the slots left over read the last face and are dropped
