@@ -5,8 +5,8 @@ DEM substeps and the balanced fluid force, the channel's) at one or more cell si
 Measures, per cell size, the compile time (first call of a jitted scan of ``--steps`` steps,
 compilation included) apart from the run time (second call, timed with
 ``block_until_ready``; the best of ``--repeat`` such calls), the time per step and the
-throughput in Mcell-steps/s, for the coupled step, for the same step with the stone held (no DEM substeps: the fluid's share), and
-for the coupled step with the volume force alone (the balanced force evaluates the exchange
+throughput in Mcell-steps/s, for the coupled step, for the same step with the stone held (no
+DEM substeps: the fluid's share), and for the coupled step with the volume force alone (the balanced force evaluates the exchange
 force too: its cost), and for the coupled step under the log bed law (``bed_law = "log"``: the
 wall law and the mixing length's eddy viscosity; its own reach, at that law's shallower
 depth, so compare the throughput).
@@ -62,7 +62,8 @@ def main():
             compile_s, wall, out = time_scan(make_step(cfg), reach.state, reach.params, args.steps,
                                              args.repeat)
             row = {"case": name, "dx": dx, "cells": list(cfg.shape), "n_sub": cfg.stones.n_sub,
-                   "dtype": str(jnp.dtype(dtype)), "steps": args.steps, "repeats": args.repeat, "compile_s": round(compile_s, 2),
+                   "dtype": str(jnp.dtype(dtype)), "steps": args.steps, "repeats": args.repeat,
+                   "compile_s": round(compile_s, 2),
                    "run_s": round(wall, 3), "ms_per_step": round(1e3 * wall / args.steps, 2),
                    "mcell_steps_per_s": round(cells * args.steps / wall / 1e6, 3),
                    "errors": int(out.errors)}

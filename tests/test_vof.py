@@ -246,6 +246,7 @@ def test_a_float32_sweep_follows_the_float64_one(scheme):
 
 
 def _ball(n=16, centre=(7.6, 8.3, 8.1), radius=5.2, s=8):
+    """Liquid fractions of a ball (in cell units) on n^3 cells, from s^3 sub-samples a cell."""
     x = (np.arange(n * s) + 0.5) / s
     X, Y, Z = np.meshgrid(x, x, x, indexing="ij")
     inside = (X - centre[0]) ** 2 + (Y - centre[1]) ** 2 + (Z - centre[2]) ** 2 < radius**2
