@@ -6,10 +6,10 @@ Measures, per cell size, the compile time (first call of a jitted scan of ``--st
 compilation included) apart from the run time (second call, timed with
 ``block_until_ready``; the best of ``--repeat`` such calls), the time per step and the
 throughput in Mcell-steps/s, for the coupled step, for the same step with the stone held (no
-DEM substeps: the fluid's share), and for the coupled step with the volume force alone (the balanced force evaluates the exchange
-force too: its cost), and for the coupled step under the log bed law (``bed_law = "log"``: the
-wall law and the mixing length's eddy viscosity; its own reach, at that law's shallower
-depth, so compare the throughput).
+DEM substeps: the fluid's share), and for the coupled step with the volume force alone (the
+balanced force evaluates the exchange force too: its cost), and for the coupled step under
+the log bed law (``bed_law = "log"``: the wall law and the mixing length's eddy viscosity;
+its own reach, at that law's shallower depth, so compare the throughput).
 No peer runs this scene: jax-cfd has no
 free surface or stones, LIGGGHTS no fluid (``fluid_step.py`` and ``dem_throughput.py`` time
 the two halves against them).
