@@ -1,5 +1,5 @@
-"""Shared pieces of the benchmark scripts: the device record, the timed scan and the chart's
-figure."""
+"""Shared pieces of the benchmark scripts: the device record, the scan of a step and its
+timing, and the chart's figure."""
 import os
 import time
 
@@ -13,13 +13,18 @@ def device():
             "xla_flags": os.environ.get("XLA_FLAGS", "")}
 
 
+def scan_of(step, steps):
+    """``run(state, params)``: a jitted scan of ``steps`` calls of ``step``."""
+    # params an argument, not a constant of the program: XLA would fold a scene's tables into it
+    return jax.jit(lambda s, p: jax.lax.scan(lambda c, _: (step(c, p), None), s, None, length=steps)[0])
+
+
 def time_scan(step, state, params, steps, repeats=1):
     """(compile s, run s, final state) of a jitted scan of ``steps`` calls of ``step``: the
     first call's time less the second's (compilation), and the best of ``repeats`` further
     calls (the run), each timed to ``block_until_ready``; each call starts from the last's
     state."""
-    # params an argument, not a constant of the program: XLA would fold a scene's tables into it
-    run = jax.jit(lambda s, p: jax.lax.scan(lambda c, _: (step(c, p), None), s, None, length=steps)[0])
+    run = scan_of(step, steps)
     t0 = time.perf_counter()
     out = run(state, params)
     jax.block_until_ready(out)

@@ -31,7 +31,7 @@ sys.path.insert(0, os.path.dirname(__file__))
 
 import jax  # noqa: E402
 import jax.numpy as jnp  # noqa: E402
-from _common import device  # noqa: E402
+from _common import device, scan_of  # noqa: E402
 
 STAGES = ("solid_fraction", "properties", "predict", "impose_solid", "project", "fluid_force", "dem",
           "advect_vof", "diagnostics")
@@ -65,8 +65,7 @@ def main():
     from stonejax.step import make_step
 
     cfg, params, state, _ = files.load(args.scene, dtype=jnp.float32, overrides=tuple(args.set))
-    step = make_step(cfg)
-    run = jax.jit(lambda s, p: jax.lax.scan(lambda c, _: (step(c, p), None), s, None, length=args.steps)[0])
+    run = scan_of(make_step(cfg), args.steps)
     state = jax.block_until_ready(run(state, params))
     t0 = time.perf_counter()
     state = jax.block_until_ready(run(state, params))

@@ -23,7 +23,7 @@ sys.path.insert(0, os.path.dirname(__file__))
 
 import jax  # noqa: E402
 import jax.numpy as jnp  # noqa: E402
-from _common import device  # noqa: E402
+from _common import device, scan_of  # noqa: E402
 
 
 def main():
@@ -38,9 +38,7 @@ def main():
 
     r = channel_reach(length=2.0, width=0.3, dx=args.dx, dtype=jnp.float32, bed_law="log")
     cfg, p = r.config, r.params
-    step = make_step(cfg)
-    state = jax.jit(lambda s, p: jax.lax.scan(lambda c, _: (step(c, p), None), s, None, length=args.spin)[0])(
-        r.state, p)
+    state = scan_of(make_step(cfg), args.spin)(r.state, p)
     f, u = state.f, state.u
     interface = int(jnp.sum((f > 1e-6) & (f < 1 - 1e-6)))
     rows = []

@@ -115,7 +115,7 @@ class THINC(VOFScheme):
         # face; its mean is f: tanh(b x0) = (cosh b - e^K) / sinh b, K = 2 b (f - 1/2) g
         k = 2 * b * (fs - 0.5) * g
         # |tanh(b x0)| kept below 1 by a margin that the dtype resolves (1 - 1e-15 is 1 in
-        # float32, and arctanh(1) is infinite: fractions within 1e-7 of 0 or 1 gave NaN)
+        # float32, and arctanh(1) is infinite: fractions near 0 or 1 gave NaN)
         margin = max(1e-15, 2 * float(jnp.finfo(jnp.result_type(fs)).epsneg))
         t0 = jnp.clip((jnp.cosh(b) - jnp.exp(k)) / jnp.sinh(b), -1 + margin, 1 - margin)
         x0 = jnp.arctanh(t0) / b
