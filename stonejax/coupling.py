@@ -82,6 +82,7 @@ stones' a and to the face fractions with zero velocity.
 from __future__ import annotations
 
 import dataclasses
+import itertools
 import math
 from typing import NamedTuple
 
@@ -273,11 +274,16 @@ def _distance(axes, centres, radii, mask):
     """Signed distance phi = min_k (|p - c_k| - r_k) [m] to the union of a stone's spheres at
     the points p of the grid ``axes`` (three coordinate vectors, (m_x, m_y, m_z) points): the
     squared offsets are formed per axis and summed by broadcasting, so a point costs two adds,
-    a root and a min per sphere (no (m^3, S, 3) array of offsets)."""
+    a root and a min per sphere (no (m^3, S, 3) array of offsets). The min runs over the S
+    spheres one at a time (S is static), in the loop over the points: a (m^3, S) array of the
+    distances would be written and read back for a reduction."""
     sq = [(axes[a][:, None] - centres[None, :, a]) ** 2 for a in range(3)]        # (m_a, S)
-    d2 = sq[0][:, None, None, :] + sq[1][None, :, None, :] + sq[2][None, None, :, :]
-    d = jnp.sqrt(d2) - radii
-    return jnp.min(jnp.where(mask, d, jnp.inf), axis=-1)
+    phi = None
+    for k in range(radii.shape[-1]):
+        d2 = sq[0][:, None, None, k] + sq[1][None, :, None, k] + sq[2][None, None, :, k]
+        d = jnp.where(mask[k], jnp.sqrt(d2) - radii[k], jnp.inf)
+        phi = d if phi is None else jnp.minimum(phi, d)
+    return phi
 
 
 def _ramp(phi, h):
@@ -345,6 +351,16 @@ def _part(tree, g):
     return jax.tree_util.tree_map(lambda v: v[g.start:g.stop], tree)
 
 
+def _subcell_mean(t, n):
+    """The mean over each cell's n^3 sub-cells of ``t`` at the sub-cells (..., w n, w n, w n),
+    as a sum of n^3 strided slices: one elementwise loop over the cells (a reshaped reduction
+    runs in a library call that needs its input, and the constants of its clip, written out)."""
+    total = 0.0
+    for q in itertools.product(range(n), repeat=3):
+        total = total + t[..., q[0]::n, q[1]::n, q[2]::n]
+    return total / n ** 3
+
+
 def stone_windows(coupling: Coupling, body, clumps, dx) -> tuple:
     """The ``Window`` of each window group (``window_spans``), in the order of the stones."""
     n = coupling.subcells
@@ -363,7 +379,12 @@ def stone_windows(coupling: Coupling, body, clumps, dx) -> tuple:
             # derivative, so a is C1 in the pose (a linear ramp has kinks wherever a sub-cell centre
             # enters or leaves it, and a finite difference across one differs from the gradient)
             phi = _distance([(o[a] + sub) * dx for a in range(3)], c, r, m)     # (wn, wn, wn)
-            a = _ramp(phi, h).reshape(w, n, w, n, w, n).mean(axis=(1, 3, 5))
+            # phi in sub-cells, divided once: both ramps (the stone, the grown stone) read it, and
+            # XLA computes a division once where it would copy cheap arithmetic (and hold the S
+            # roots apart) into each reader
+            phi = phi / h
+            mean = lambda t: _subcell_mean(t * t * (3.0 - 2.0 * t), n)
+            a = mean(jnp.clip(0.5 - phi, 0.0, 1.0))
             # the stone's own volume exactly (the one its mass and buoyancy must share): the
             # interface cells take a + lam a (1 - a), which keeps a in [0, 1] and smooth in the pose
             edge = jnp.sum(a * (1.0 - a))
@@ -371,40 +392,47 @@ def stone_windows(coupling: Coupling, body, clumps, dx) -> tuple:
             a = a + jnp.clip(lam, -1.0, 1.0) * a * (1.0 - a)
             if coupling.viscous_shell == 0:
                 return a, a
-            grown = _ramp(phi - coupling.viscous_shell * dx, h)
-            return a, grown.reshape(w, n, w, n, w, n).mean(axis=(1, 3, 5))
+            return a, mean(jnp.clip(0.5 + coupling.viscous_shell * n - phi, 0.0, 1.0))
 
         cells, shell = jax.vmap(one)(origin, centres, c.radii, c.mask, c.volume)
         out.append(Window(start, stop, origin, cells, shell))
     return tuple(out)
 
 
+def _flat_index(field_shape, kinds, origin, shape):
+    """Indices (B, *shape) into the flattened field of ``field_shape`` of the windows of
+    ``shape`` at ``origin`` (B, 3): periodic axes wrap; a cell off a bounded axis gets the
+    field's size, an index out of range (a scatter drops it, a gather fills it). One index per
+    cell: three index arrays would be stacked into (..., 3) tuples for XLA's scatter and gather."""
+    flat, inside = 0, True
+    for a in range(3):
+        i = origin[:, a][:, None] + jnp.arange(shape[a])[None, :]                    # (B, w_a)
+        n = field_shape[a]
+        if kinds[a][0] == PERIODIC:
+            i = jnp.mod(i, n)
+        else:
+            inside = inside & _along((i >= 0) & (i < n), a)
+        flat = flat * n + _along(i, a)
+    return jnp.where(inside, flat, math.prod(field_shape))
+
+
+def _along(v, a):
+    """(B, w) per-stone values along window axis ``a`` as (B, w_x, w_y, w_z)-broadcastable."""
+    return v.reshape(v.shape[:1] + tuple(v.shape[1] if b == a else 1 for b in range(3)))
+
+
 def _scatter(field_shape, kinds, parts):
     """Add per-stone blocks into a zero array of ``field_shape``: ``parts`` a sequence of
-    (origin (B, 3), block (B, wx, wy, wz)), one per window group, in one scatter; periodic
+    (origin (B, 3), block (B, wx, wy, wz)), one per window group, one scatter each into the
+    same array (joining the groups' indices first costs more than the scatters); periodic
     axes wrap, bounded axes drop what falls outside."""
-    flat = [[], [], [], []]
+    out = None
     for origin, block in parts:
-        b = block.shape[0]
-        idx = []
-        for a in range(3):
-            i = origin[:, a][:, None] + jnp.arange(block.shape[1 + a])[None, :]      # (B, wa)
-            n = field_shape[a]
-            if kinds[a][0] == PERIODIC:
-                i = jnp.mod(i, n)
-            else:
-                i = jnp.where((i >= 0) & (i < n), i, n)                              # n: dropped
-            idx.append(i)
-        ii = idx[0][:, :, None, None]
-        jj = idx[1][:, None, :, None]
-        kk = idx[2][:, None, None, :]
-        full = jnp.broadcast_shapes(ii.shape, jj.shape, kk.shape)
-        for f, v in zip(flat, (ii, jj, kk)):
-            f.append(jnp.broadcast_to(v, full).reshape(b, -1))
-        flat[3].append(block.reshape(b, -1))
-    ii, jj, kk, vals = (v[0] if len(v) == 1 else jnp.concatenate([x.reshape(-1) for x in v]) for v in flat)
-    out = jnp.zeros(field_shape, vals.dtype)
-    return out.at[ii, jj, kk].add(vals, mode="drop")
+        idx = _flat_index(field_shape, kinds, origin, block.shape[1:]).reshape(-1)
+        if out is None:
+            out = jnp.zeros(math.prod(field_shape), block.dtype)
+        out = out.at[idx].add(block.reshape(-1), mode="drop")
+    return out.reshape(field_shape)
 
 
 def solid_fraction(config, coupling: Coupling, body, clumps, dx, bed=None):
@@ -613,20 +641,7 @@ def return_velocity(config, body, windows, faces, residual, rho_fluid_faces, dx,
 def _gather(field, kinds, origin, shape):
     """The per-stone windows (B, *shape) of a field at ``origin`` (periodic wrap; zero where
     a bounded axis is left)."""
-    idx, ok = [], []
-    for a in range(3):
-        i = origin[:, a][:, None] + jnp.arange(shape[a])[None, :]
-        n = field.shape[a]
-        if kinds[a][0] == PERIODIC:
-            i, inside = jnp.mod(i, n), jnp.ones(i.shape, bool)
-        else:
-            inside = (i >= 0) & (i < n)
-            i = jnp.clip(i, 0, n - 1)
-        idx.append(i)
-        ok.append(inside)
-    ii, jj, kk = idx[0][:, :, None, None], idx[1][:, None, :, None], idx[2][:, None, None, :]
-    inside = ok[0][:, :, None, None] & ok[1][:, None, :, None] & ok[2][:, None, None, :]
-    return jnp.where(inside, field[ii, jj, kk], 0.0)
+    return jnp.take(field.reshape(-1), _flat_index(field.shape, kinds, origin, shape), mode="fill", fill_value=0.0)
 
 
 def fluid_force(config, body, windows, faces, pressure_density, viscous_density, dx):
