@@ -401,19 +401,22 @@ def stone_windows(coupling: Coupling, body, clumps, dx) -> tuple:
 
 def _flat_index(field_shape, kinds, origin, shape):
     """Indices (B, *shape) into the flattened field of ``field_shape`` of the windows of
-    ``shape`` at ``origin`` (B, 3): periodic axes wrap; a cell off a bounded axis gets the
-    field's size, an index out of range (a scatter drops it, a gather fills it). One index per
-    cell: three index arrays would be stacked into (..., 3) tuples for XLA's scatter and gather."""
-    flat, inside = 0, True
+    ``shape`` at ``origin`` (B, 3): periodic axes wrap; a cell off a bounded axis gets an index
+    of at least the field's size, out of range (a scatter drops it, a gather fills it). One
+    index per cell, the sum of three per-axis offsets (B, w_a): three index arrays would be
+    stacked into (..., 3) tuples for XLA's scatter and gather."""
+    size = math.prod(field_shape)
+    flat, stride = 0, size
     for a in range(3):
+        stride //= field_shape[a]
         i = origin[:, a][:, None] + jnp.arange(shape[a])[None, :]                    # (B, w_a)
         n = field_shape[a]
         if kinds[a][0] == PERIODIC:
-            i = jnp.mod(i, n)
+            off = jnp.mod(i, n) * stride
         else:
-            inside = inside & _along((i >= 0) & (i < n), a)
-        flat = flat * n + _along(i, a)
-    return jnp.where(inside, flat, math.prod(field_shape))
+            off = jnp.where((i >= 0) & (i < n), i * stride, size)
+        flat = flat + _along(off, a)
+    return flat
 
 
 def _along(v, a):
