@@ -353,8 +353,9 @@ def _part(tree, g):
 
 def _subcell_mean(t, n):
     """The mean over each cell's n^3 sub-cells of ``t`` at the sub-cells (..., w n, w n, w n),
-    as a sum of n^3 strided slices: one elementwise loop over the cells (a reshaped reduction
-    runs in a library call that needs its input, and the constants of its clip, written out)."""
+    as a sum of n^3 strided slices: one elementwise loop over the cells. (A reshaped reduction
+    runs as a library call, XLA's YNN fusion, whose inputs, the sub-cell array and the
+    constants of the ramp's clip, are first written out in full.)"""
     total = 0.0
     for q in itertools.product(range(n), repeat=3):
         total = total + t[..., q[0]::n, q[1]::n, q[2]::n]
@@ -383,8 +384,7 @@ def stone_windows(coupling: Coupling, body, clumps, dx) -> tuple:
             # XLA computes a division once where it would copy cheap arithmetic (and hold the S
             # roots apart) into each reader
             phi = phi / h
-            mean = lambda t: _subcell_mean(t * t * (3.0 - 2.0 * t), n)
-            a = mean(jnp.clip(0.5 - phi, 0.0, 1.0))
+            a = _subcell_mean(_ramp(phi, 1.0), n)
             # the stone's own volume exactly (the one its mass and buoyancy must share): the
             # interface cells take a + lam a (1 - a), which keeps a in [0, 1] and smooth in the pose
             edge = jnp.sum(a * (1.0 - a))
@@ -392,7 +392,7 @@ def stone_windows(coupling: Coupling, body, clumps, dx) -> tuple:
             a = a + jnp.clip(lam, -1.0, 1.0) * a * (1.0 - a)
             if coupling.viscous_shell == 0:
                 return a, a
-            return a, mean(jnp.clip(0.5 + coupling.viscous_shell * n - phi, 0.0, 1.0))
+            return a, _subcell_mean(_ramp(phi - coupling.viscous_shell * n, 1.0), n)
 
         cells, shell = jax.vmap(one)(origin, centres, c.radii, c.mask, c.volume)
         out.append(Window(start, stop, origin, cells, shell))
@@ -404,8 +404,12 @@ def _flat_index(field_shape, kinds, origin, shape):
     ``shape`` at ``origin`` (B, 3): periodic axes wrap; a cell off a bounded axis gets an index
     of at least the field's size, out of range (a scatter drops it, a gather fills it). One
     index per cell, the sum of three per-axis offsets (B, w_a): three index arrays would be
-    stacked into (..., 3) tuples for XLA's scatter and gather."""
+    stacked into (..., 3) tuples for XLA's scatter and gather. The indices are int32, and a
+    cell off all three axes sums three sizes: fields up to 715 million cells."""
     size = math.prod(field_shape)
+    if 3 * size >= 2 ** 31:
+        raise ValueError(f"grid of {field_shape} cells ({size} cells): the stones' windows index at most "
+                         f"{(2 ** 31 - 1) // 3} cells (int32)")
     flat, stride = 0, size
     for a in range(3):
         stride //= field_shape[a]

@@ -4,9 +4,11 @@ No equation of the paper lives here; this is the build of the program, not its p
 
 XLA's CPU backend emits its fused loops through MLIR fusion emitters by default. Its older
 elemental emitters, which ``--xla_cpu_use_fusion_emitters=false`` selects, compile this
-project's programs faster at the same run time (2-core AMD EPYC, jaxlib 0.10.2,
-``benchmarks/compile_time.py``: a scene's set-up, many small programs, 1.3 times; the coupled
-step 1.1 to 1.2 times; six of the heaviest tests 151-164 s against 108-112 s), and give
+project's programs faster (2-core AMD EPYC, jaxlib 0.10.2, ``benchmarks/compile_time.py``: a
+scene's set-up, many small programs, 1.3 times; the coupled step 1.1 to 1.2 times; six of the
+heaviest tests 151-164 s against 108-112 s), run the DEM faster (the LIGGGHTS box 1.4 times)
+and a channel step at 0.02 m cells as fast, but the cloud reach at 0.01 m cells about 15 %
+slower a step (README, Benchmarks; ``STONEJAX_XLA_DEFAULT=1`` opts out), and give
 results that differ from the default's at round-off only (float32 fields after 40 channel
 steps: 2.6e-6 m/s of 3.5 m/s). XLA aborts a process whose ``XLA_FLAGS``
 names a flag it does not know, and newer XLA releases retire the older emitters, so the flag
