@@ -277,6 +277,32 @@ def test_window_groups_give_the_run_of_one_window(force):
     np.testing.assert_allclose(grouped.stones.body.v, one.stones.body.v, rtol=0, atol=1e-13)
 
 
+def test_window_scatter_and_gather_wrap_the_periodic_axis_and_drop_the_bounded_ones():
+    """The windows' flat indices: blocks added at origins across the periodic x boundary and
+    off both ends of the bounded y and z axes land where a loop over the cells puts them
+    (wrapped in x, dropped outside y and z, overlaps summed), a gather reads the same cells
+    back (zero outside), and a grid too large for int32 indices is refused before any compute."""
+    from stonejax.boundaries import NO_SLIP, PERIODIC
+    kinds = ((PERIODIC, PERIODIC), (NO_SLIP, NO_SLIP), (NO_SLIP, NO_SLIP))
+    shape, w = (7, 5, 4), (3, 4, 2)
+    origin = jnp.asarray([[-2, -1, 3], [5, 3, -1], [6, 2, 1], [0, 0, 0]], jnp.int32)
+    rng = np.random.default_rng(3)
+    blocks = jnp.asarray(rng.standard_normal((4,) + w))
+    field = jnp.asarray(rng.standard_normal(shape))
+    want, read = np.zeros(shape), np.zeros((4,) + w)
+    for b in range(4):
+        for i, j, k in np.ndindex(*w):
+            x, y, z = int(origin[b, 0]) + i, int(origin[b, 1]) + j, int(origin[b, 2]) + k
+            if 0 <= y < shape[1] and 0 <= z < shape[2]:
+                want[x % shape[0], y, z] += float(blocks[b, i, j, k])
+                read[b, i, j, k] = float(field[x % shape[0], y, z])
+    got = coupling._scatter(shape, kinds, [(origin[:2], blocks[:2]), (origin[2:], blocks[2:])])
+    assert np.allclose(np.asarray(got), want, rtol=0, atol=1e-14)
+    assert np.array_equal(np.asarray(coupling._gather(field, kinds, origin, w)), read)
+    with pytest.raises(ValueError, match="int32"):
+        coupling._flat_index((1000, 1000, 800), kinds, origin, w)
+
+
 def test_window_groups_for_the_stones_in_their_order():
     """Sized per stone (masked: the margins alone), sorted, and refused when a group is too small."""
     spheres = [shapes.from_spheres([((0.0, 0.0, 0.0), d / 2)]) for d in (0.015, 0.015, 0.03)]
