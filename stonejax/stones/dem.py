@@ -298,7 +298,10 @@ def sphere_forces(config: DEMConfig, params: DEMParams, sp: Spheres, nbr: nb.Nei
             fw, wxi = ct.pair_force_soa(law, mat, delta, n_w, v, tuple(nbr.wall_xi[:, :, k]), r_i, m_i, dt, active)
             f, t = add(f, fw), add(t, ct.cross(arm, fw))
             new_xi.append(jnp.stack(wxi))
-        wall_xi = jnp.stack(new_xi, axis=-1)
+        # stacked wall by wall, then moved to the stored (3, N, W): stacked along W directly, the
+        # loop that wrote the springs took a fifth of the sphere box's substep under XLA's older
+        # CPU emitters (4.0 against 3.1 ms a substep; README, Benchmarks)
+        wall_xi = jnp.moveaxis(jnp.stack(new_xi), 0, -1)
     mask = sp.valid[:, None]
     nbr = dataclasses.replace(nbr, xi=xi, bed_xi=bed_xi, wall_xi=wall_xi)
     return jnp.where(mask, jnp.stack(f, -1), 0.0), jnp.where(mask, jnp.stack(t, -1), 0.0), nbr
