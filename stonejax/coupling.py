@@ -433,11 +433,9 @@ def _scatter(field_shape, kinds, parts):
     (origin (B, 3), block (B, wx, wy, wz)), one per window group, one scatter each into the
     same array (joining the groups' indices first costs more than the scatters); periodic
     axes wrap, bounded axes drop what falls outside."""
-    out = None
+    out = jnp.zeros(math.prod(field_shape), parts[0][1].dtype)
     for origin, block in parts:
         idx = _flat_index(field_shape, kinds, origin, block.shape[1:]).reshape(-1)
-        if out is None:
-            out = jnp.zeros(math.prod(field_shape), block.dtype)
         out = out.at[idx].add(block.reshape(-1), mode="drop")
     return out.reshape(field_shape)
 
