@@ -68,6 +68,28 @@ def _dense(apply, shape):
     return np.asarray(cols).T
 
 
+@pytest.mark.parametrize("kinds", [
+    (P, P, P),
+    (("inflow", "outflow"), ("free_slip", "no_slip"), ("no_slip", "free_slip")),
+    (("outflow", "outflow"), P, ("no_slip", "outflow")),
+])
+def test_operator_is_minus_the_divergence_of_beta_times_the_face_gradient(kinds):
+    """A x = -div(beta grad x) with the projection's own face gradient and divergence, on
+    every boundary kind: Neumann at walls and inflow, phi = 0 on outflow faces, wrapped
+    on periodic axes (the operator's neighbours and the gradient's ghosts agree)."""
+    from stonejax.ops import gradient
+    shape, dx = (6, 5, 4), 0.1
+    rng = np.random.default_rng(4)
+    beta = tuple(jnp.asarray(rng.uniform(0.5, 2.0, s)) for s in
+                 (tuple(n + (a == d and kinds[d][0] != "periodic") for a, n in enumerate(shape))
+                  for d in range(3)))
+    x = jnp.asarray(rng.normal(size=shape))
+    op = PoissonOperator.from_faces(beta, dx, kinds, shape)
+    g = gradient(x, kinds, dx)
+    want = -divergence(tuple(b * gi for b, gi in zip(beta, g)), kinds, dx)
+    np.testing.assert_allclose(op(x), want, rtol=1e-12, atol=1e-10)
+
+
 @pytest.mark.parametrize("case", sorted(KINDS))
 def test_coarse_operator_is_the_halved_galerkin_product_on_odd_grids(case):
     """On an odd grid (5, 3, 7) the coarse operator of each axis's faces equals P^T A_d P,

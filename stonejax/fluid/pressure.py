@@ -38,8 +38,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ..boundaries import OUTFLOW, PERIODIC, pad_cells, pressure_sign
-from ..ops import divergence, gradient, offset, window
+from ..boundaries import OUTFLOW, PERIODIC
+from ..ops import divergence, gradient
 
 
 class SolveStats(NamedTuple):
@@ -91,13 +91,10 @@ class PoissonOperator(eqx.Module):
         return tuple(d for d in range(3) if not (self.kinds[d][0] == PERIODIC and self.shape[d] == 1))
 
     def __call__(self, x):
-        xp = pad_cells(x, self.kinds, 1, pressure_sign(self.kinds))
-        c = window(xp, 1, (0, 0, 0), self.shape)
         out = 0.0
         for d in self.active_axes:
-            up = window(xp, 1, offset(d, 1), self.shape)
-            dn = window(xp, 1, offset(d, -1), self.shape)
-            out = out + self.hi[d] * (c - up) + self.lo[d] * (c - dn)
+            dn, up = _neighbours(x, d, self.kinds[d])
+            out = out + self.hi[d] * (x - up) + self.lo[d] * (x - dn)
         return out / self.dx**2
 
     def diagonal(self):
@@ -118,6 +115,23 @@ class PoissonOperator(eqx.Module):
                 lo, hi = lo * wl.reshape(r), hi * wh.reshape(r)
             diag = diag + lo + hi
         return diag / self.dx**2
+
+
+def _neighbours(x, d, kind):
+    """x[i - 1] and x[i + 1] along axis d: wrapped on a periodic axis; beyond a wall or
+    inflow the boundary cell itself (Neumann), beyond an outflow its negative (phi = 0 on
+    the face). Each is one concatenation of x with a layer, which XLA fuses into the
+    stencil that reads it, where a ghost-padded copy of x was written out at every
+    application of the operator."""
+    n = x.shape[d]
+    first, last = (jax.lax.slice_in_dim(x, i, i + 1, axis=d) for i in (0, n - 1))
+    if kind[0] == PERIODIC:
+        lo, hi = last, first
+    else:
+        lo, hi = (-b if k == OUTFLOW else b for b, k in ((first, kind[0]), (last, kind[1])))
+    dn = jnp.concatenate([lo, jax.lax.slice_in_dim(x, 0, n - 1, axis=d)], axis=d)
+    up = jnp.concatenate([jax.lax.slice_in_dim(x, 1, n, axis=d), hi], axis=d)
+    return dn, up
 
 
 def _face_shape(shape, kinds, d):
@@ -246,14 +260,17 @@ def level_shapes(shape, levels=None, coarsest=8):
 
 
 def _pair_sum(x, n, axis):
-    """Sum neighbouring pairs along ``axis`` (length n; an odd end cell is its own pair)."""
+    """Sum neighbouring pairs along ``axis`` (length n; an odd end cell is its own pair).
+    Even and odd strided slices added, not a reshaped sum: XLA's CPU backend hands a
+    reduction to a library call that writes out its input (the residual and its six
+    neighbours in the V-cycle), where the slices fuse into the residual's loop."""
     if n % 2:
         pad = [(0, 0)] * x.ndim
         pad[axis] = (0, 1)
         x = jnp.pad(x, pad)
-    s = list(x.shape)
-    s[axis:axis + 1] = [s[axis] // 2, 2]
-    return x.reshape(s).sum(axis=axis + 1)
+    m = x.shape[axis]
+    return (jax.lax.slice_in_dim(x, 0, m, stride=2, axis=axis)
+            + jax.lax.slice_in_dim(x, 1, m, stride=2, axis=axis))
 
 
 def _restrict_faces(beta, fine, coarse, kinds, d):
