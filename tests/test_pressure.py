@@ -10,7 +10,7 @@ import stonejax as sj
 from stonejax.boundaries import apply_velocity_bc
 from stonejax.fluid.pressure import (PoissonOperator, _prolong_cells, _restrict_cells,
                                      _restrict_faces, coarsen_shape, level_shapes, pcg, project)
-from stonejax.ops import cell_to_faces, divergence
+from stonejax.ops import cell_to_faces, divergence, gradient
 
 P, W = ("periodic", "periodic"), ("no_slip", "no_slip")
 KINDS = {
@@ -77,7 +77,6 @@ def test_operator_is_minus_the_divergence_of_beta_times_the_face_gradient(kinds)
     """A x = -div(beta grad x) with the projection's own face gradient and divergence, on
     every boundary kind: Neumann at walls and inflow, phi = 0 on outflow faces, wrapped
     on periodic axes (the operator's neighbours and the gradient's ghosts agree)."""
-    from stonejax.ops import gradient
     shape, dx = (6, 5, 4), 0.1
     rng = np.random.default_rng(4)
     beta = tuple(jnp.asarray(rng.uniform(0.5, 2.0, s)) for s in

@@ -38,7 +38,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ..boundaries import OUTFLOW, PERIODIC
+from ..boundaries import OUTFLOW, PERIODIC, pressure_sign
 from ..ops import divergence, gradient
 
 
@@ -93,7 +93,7 @@ class PoissonOperator(eqx.Module):
     def __call__(self, x):
         out = 0.0
         for d in self.active_axes:
-            dn, up = _neighbours(x, d, self.kinds[d])
+            dn, up = _neighbours(x, d, self.kinds)
             out = out + self.hi[d] * (x - up) + self.lo[d] * (x - dn)
         return out / self.dx**2
 
@@ -117,18 +117,19 @@ class PoissonOperator(eqx.Module):
         return diag / self.dx**2
 
 
-def _neighbours(x, d, kind):
-    """x[i - 1] and x[i + 1] along axis d: wrapped on a periodic axis; beyond a wall or
-    inflow the boundary cell itself (Neumann), beyond an outflow its negative (phi = 0 on
-    the face). Each is one concatenation of x with a layer, which XLA fuses into the
-    stencil that reads it, where a ghost-padded copy of x was written out at every
-    application of the operator."""
+def _neighbours(x, d, kinds):
+    """x[i - 1] and x[i + 1] along axis d: wrapped on a periodic axis; beyond the boundary
+    the boundary cell times ``pressure_sign`` (the ghosts of ``ops.gradient``: itself at
+    walls and inflow, Neumann; its negative at an outflow, phi = 0 on the face). Each is one
+    concatenation of x with a layer, which XLA fuses into the stencil that reads it, where a
+    ghost-padded copy of x was written out at every application of the operator."""
     n = x.shape[d]
     first, last = (jax.lax.slice_in_dim(x, i, i + 1, axis=d) for i in (0, n - 1))
-    if kind[0] == PERIODIC:
+    if kinds[d][0] == PERIODIC:
         lo, hi = last, first
     else:
-        lo, hi = (-b if k == OUTFLOW else b for b, k in ((first, kind[0]), (last, kind[1])))
+        sign = pressure_sign(kinds)
+        lo, hi = sign(d, 0) * first, sign(d, 1) * last
     dn = jnp.concatenate([lo, jax.lax.slice_in_dim(x, 0, n - 1, axis=d)], axis=d)
     up = jnp.concatenate([jax.lax.slice_in_dim(x, 1, n, axis=d), hi], axis=d)
     return dn, up
