@@ -144,8 +144,9 @@ def test_spacing_limits():
     assert bedmod.default_spacing(r) < s_max
     assert bedmod.default_spacing((0.02, 0.02)) == pytest.approx(0.036)  # 0.9 of the diameter
     bed = st.rough_bed(0.5, 0.3, radius=r, spacing=0.999 * s_max)  # just allowed: no fall-through
-    assert _lowest(bed, 0.01) > -np.inf
-    assert st.probe_floor(bed, 0.01) > -np.inf
+    floor = st.probe_floor(bed, 0.01)
+    assert floor > -np.inf                                         # (F) still holds a guarantee
+    assert _lowest(bed, 0.01) >= floor - 1e-12                      # and the probe stops above it
 
 
 @pytest.mark.parametrize("kwargs, field", [

@@ -171,7 +171,8 @@ def test_the_calibration_step_compiles_once(dry):
 
 def test_no_nan_in_gradients_over_random_impacts():
     """1000 spheres thrown at the rough bed from positions and velocities drawn from a seed:
-    the gradient of the final position in (h, E) is finite for every one."""
+    the gradient of the final position in (h, E) is finite for every one, and for the first 30
+    (17 of which touch the bed) it equals central differences within 2e-5 (measured 6.5e-6)."""
     b = bouncing_stone("sphere", h=0.2, E=1e7)
     rng = np.random.default_rng(42)
     n = 1000
@@ -190,6 +191,14 @@ def test_no_nan_in_gradients_over_random_impacts():
     gh, gE = g(0.2, 1e7, jnp.asarray(x0), jnp.asarray(v0), jnp.asarray(w0))
     assert bool(jnp.all(jnp.isfinite(gh))) and bool(jnp.all(jnp.isfinite(gE)))
     assert int(jnp.sum(gh != 0)) > n // 10                   # many of them did touch the bed
+    k, eps = 30, 1e-6
+    ev = jax.jit(jax.vmap(final, in_axes=(None, None, 0, 0, 0)))
+    first = tuple(jnp.asarray(a[:k]) for a in (x0, v0, w0))
+    assert int(jnp.sum(gh[:k] != 0)) == 17
+    fd_h = (ev(0.2 + eps, 1e7, *first) - ev(0.2 - eps, 1e7, *first)) / (2 * eps)
+    fd_E = (ev(0.2, 1e7 * (1 + eps), *first) - ev(0.2, 1e7 * (1 - eps), *first)) / (2 * eps * 1e7)
+    np.testing.assert_allclose(gh[:k], fd_h, rtol=2e-5, atol=0)
+    np.testing.assert_allclose(gE[:k], fd_E, rtol=2e-5, atol=0)
 
 
 def test_vmap_over_shapes_and_h_equals_the_loop():
@@ -225,7 +234,7 @@ def test_vmap_over_shapes_and_h_equals_the_loop():
 @pytest.mark.slow
 def test_coupled_gradients_equal_finite_differences():
     """A compact stone bouncing down the rough bed in water, 100 fluid steps with 17 DEM
-    substeps each (16 x 6 x 18 cells): dL/dh and dL/dE equal central differences within 1 %
+    substeps each (16 x 6 x 18 cells): dL/dh and dL/dE equal central differences within 1e-4
     (measured: 1.3e-6 and 2e-7). About 3 min on 2 cores, most of it compiling the gradient."""
     b = bouncing_stone("compact", h=0.2, E=1e7, water=True, d_over_dx=4, length=0.16, width=0.06)
     assert b.config.stones.n_sub > 1
@@ -234,8 +243,8 @@ def test_coupled_gradients_equal_finite_differences():
     obs = cal.Observations(t=np.asarray(t[1:]), stone=np.zeros(100), x=np.asarray(x[1:, 0]))
     (gh, gE), (fd_h, fd_E) = _gradient_and_differences(_loss(b, roll, obs))
     assert abs(gh) > 0 and abs(gE) > 0
-    assert gh == pytest.approx(fd_h, rel=1e-2)
-    assert gE == pytest.approx(fd_E, rel=1e-2)
+    assert gh == pytest.approx(fd_h, rel=1e-4)
+    assert gE == pytest.approx(fd_E, rel=1e-4)
 
 
 @pytest.mark.slow

@@ -145,13 +145,18 @@ def test_water_under_air_started_impulsively_stays_within_its_velocity_bounds():
 
 def test_viscous_number_is_the_faces_and_sees_no_water_viscosity_in_the_air():
     """The step's viscous number dt nu_face / dx^2 (``fluid.diffusion``): nu_face equals nu in
-    a uniform fluid, and over a water surface the air's faces take little of the water's
-    viscosity: nu_face stays within 25 % of the air's nu, 1.5e-5 m^2/s (the arithmetic mean
-    of the edges lent them 6.6e-5)."""
+    a uniform fluid, and over a water surface the largest is an air face's in the first air
+    cell, by hand: the sum of its six stresses' coefficients over 8 rho_g, of them 2 mu_g for
+    each of the two normal stresses, mu_g for the three edges in the air and the harmonic mean
+    4 / (2 / mu_l + 2 / mu_g) for the edge on the surface, 1.68e-5 m^2/s, 1.12 times the air's
+    nu (the arithmetic mean of the edges lent them 6.6e-5)."""
     from stonejax.fluid import mixture, momentum
-    for depth, expect, rtol in ((16, 1e-6, 1e-12), (10, 1.8e-5 / 1.2, 0.25)):
+    mu_l, mu_g, rho_g = 1e-3, 1.8e-5, 1.2
+    surface_edge = 4.0 / (2.0 / mu_l + 2.0 / mu_g)
+    air_face = (2 * 2 * mu_g + 3 * mu_g + surface_edge) / (8 * rho_g)
+    for depth, expect in ((16, mu_l / 1000.0), (10, air_face)):
         cfg, p, s = _water_under_air(0.0, les=False, depth_cells=depth)
         rho, mu = mixture.properties(cfg, p, s)
         _, nu_max = momentum.explicit_acceleration(cfg, p, s.u, rho, mu, mixture.face_density(cfg, rho))
-        print(f"water to cell {depth}: nu_face {float(nu_max):.3e} m^2/s")
-        assert float(nu_max) >= expect * (1 - 1e-12) and np.isclose(float(nu_max), expect, rtol=rtol)
+        print(f"water to cell {depth}: nu_face {float(nu_max):.4e} m^2/s, by hand {expect:.4e}")
+        assert float(nu_max) == pytest.approx(expect, rel=1e-12)

@@ -56,8 +56,16 @@ def test_profiles_of_a_hand_made_record():
     np.testing.assert_allclose(p["tau_contact"][3:], 2 * 5.0 / (2.0 * 0.3))     # at the lower edges above the lower pair
     # the water's profile, binned: the mean of the cell values in each bin
     np.testing.assert_allclose(p["water_u"][:8], np.linspace(0, 2, 10)[2:], rtol=1e-12)
+    # the balance by hand: fluid (1 + 3 + 5, 0, -2 * 3) on the three stones, contact -2 times it
     bal = stats.force_balance(rec)
-    np.testing.assert_allclose(bal["fluid"] + bal["contact"], -bal["fluid"])
+    weight = np.sum(rec["mass"]) * np.array([0.5, 0.0, -9.8])
+    np.testing.assert_allclose(bal["fluid"], [9.0, 0.0, -6.0], rtol=1e-14)
+    np.testing.assert_allclose(bal["contact"], [-18.0, 0.0, 12.0], rtol=1e-14)
+    np.testing.assert_allclose(bal["weight"], weight, rtol=1e-14)
+    assert bal["residual"] == pytest.approx(np.linalg.norm([-9.0 + weight[0], 0.0, 6.0 + weight[2]])
+                                            / np.linalg.norm(weight), rel=1e-14)
+    half = rec | {"active": np.array([True, True, False])}           # the stones out of play do not count
+    np.testing.assert_allclose(stats.force_balance(half)["fluid"], [4.0, 0.0, -4.0], rtol=1e-14)
     with pytest.raises(ValueError, match="start = 9"):
         stats.profiles(rec, bed_top=0.04, start=9)
 
