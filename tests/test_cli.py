@@ -38,6 +38,20 @@ def test_one_stone_demo_writes_outputs_that_parse(tmp_path):
     rows = np.loadtxt(out / "trajectory.csv", delimiter=",", skiprows=2, ndmin=2)
     assert rows.shape == (1 + 31 // 10 + 1, 9)            # the start, a record per 10 steps and the last
     assert np.all(np.diff(rows[:, 0]) > 0) and rows[-1, 2] > rows[0, 2]    # carried downstream
+    # the files hold the run's state: the last trajectory row is the last snapshot's stone, and
+    # the viewer's fields are the State's arrays in (z, y, x) order, the velocity its cell means
+    with h5py.File(out / "snap_00000031.h5", "r") as f:
+        assert f.attrs["step"] == 31 and rows[-1, 0] == f.attrs["time"]
+        np.testing.assert_array_equal(rows[-1, 2:5], f["state/stones/body/x"][0])
+        np.testing.assert_array_equal(rows[-1, 5:9], f["state/stones/body/q"][0])
+        np.testing.assert_array_equal(f["stones/x"][:], f["state/stones/body/x"][:])
+        p = f["state/p"][:]
+        np.testing.assert_array_equal(f["fields/p"][:], np.transpose(p, (2, 1, 0)))
+        np.testing.assert_array_equal(f["fields/f"][:], np.transpose(f["state/f"][:], (2, 1, 0)))
+        u, w = f["state/u/0"][:], f["state/u/2"][:]              # x periodic: face 0 closes the last cell
+        i, j, k = 3, 5, 7
+        assert f["fields/velocity"][k, j, i, 0] == np.float32(0.5) * (u[i, j, k] + u[i + 1, j, k])
+        assert f["fields/velocity"][k, j, i, 2] == np.float32(0.5) * (w[i, j, k] + w[i, j, k + 1])
     (png,) = cli.plot_run(out)
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     assert json.loads((out / "run.json").read_text())["steps"] == 31

@@ -24,6 +24,28 @@ def test_builtin_scenes_are_listed_and_load():
     assert float(params.mu_l) == 2.0 and cfg.boundaries[0] == ("periodic", "periodic")
 
 
+@pytest.mark.parametrize("name", ["held_stone", "settling_sphere", "shear_sphere"])
+def test_a_box_scene_loads_the_values_its_file_gives(name):
+    """Each value of the file, read apart with tomllib, where the loaded scene holds it: the
+    cells, the cell size, the fluid, the time step, and the stone's centre, volume pi D^3 / 6
+    (the sub-cell volume: exact for a shaped stone, 0.03 % above for the sphere at n = 96) and
+    mass rho_s V."""
+    import importlib.resources
+    import tomllib
+    spec = tomllib.loads(importlib.resources.files("stonejax.scenes").joinpath(f"{name}.toml").read_text())
+    cfg, params, state, run = files.load(name)
+    grid, fluid, stone = spec["grid"], spec["fluid"], spec["stone"]
+    assert cfg.shape == tuple(grid["cells"]) and float(params.dx) == grid["dx"]
+    assert float(params.rho_l) == fluid["density"] and float(params.mu_l) == fluid["viscosity"]
+    np.testing.assert_array_equal(np.asarray(params.gravity), fluid["gravity"])
+    assert float(params.dt) == spec["run"]["dt"] and run["steps"] == spec["run"]["steps"]
+    np.testing.assert_array_equal(np.asarray(state.stones.body.x[0]), stone["position"])
+    clumps = params.stones.clumps
+    V = float(clumps.volume[0])
+    assert V == pytest.approx(np.pi / 6 * stone["diameter"] ** 3, rel=4e-4 if stone["shape"] == "sphere" else 1e-12)
+    assert float(clumps.mass[0]) == pytest.approx(stone["density"] * V, rel=1e-14)
+
+
 def test_held_stone_scene_feels_its_buoyancy():
     cfg, params, state, run = files.load("held_stone")
     assert not cfg.move_stones
