@@ -217,7 +217,8 @@ def test_open_outlet_takes_the_water_s_own_level_and_lets_a_hump_out():
     rise, weight = float((p - np.asarray(r.state.p)[-1])[:, 0].mean()), float(r.params.rho_l) * g_z * (d[-1] - start)
     print(f"outlet pressure against its column's hydrostatic: {err:.4f} of the bed value; its bottom's rise "
           f"since the start {rise:.1f} Pa, rho g times its depth's rise {weight:.1f} Pa")
-    assert err < 0.005 and abs(rise / weight - 1) < 0.2
+    # measured 43.4 against 42.2 Pa (2.8 %); the depth's rise is 4.3 mm, of which 0.1 mm is 2 %
+    assert err < 0.005 and abs(rise / weight - 1) < 0.1
 
     # the hump: 0.02 m more water over the last quarter, moving with the surface water
     zc = (np.arange(nz) + 0.5) * dx
@@ -249,7 +250,7 @@ def test_fed_channel_at_the_paper_s_feed_rate_keeps_its_water_at_the_stream_s_sp
     """The paper's feed rate per unit width (90 kg/s per metre: 27 kg/s into 0.3 m) at 0.02 m
     cells, fed over the channel's first metre between chunks of 10 steps, as ``stonejax run``
     does (``Feed.apply_coupled``): over 100 steps at the scene's time step no error bit is
-    set and the water stays below 1.5 times its fastest at the start (the 1/7-power profile's
+    set and the water stays below 1.25 times its fastest at the start (the 1/7-power profile's
     2.44 m/s at the surface). With the faults fixed
     in ``Feed.apply_coupled``, ``coupling.exchange_force`` and the window of
     ``channel.fed_channel`` (the window sized from the masked stones, the covered water given
@@ -277,4 +278,4 @@ def test_fed_channel_at_the_paper_s_feed_rate_keeps_its_water_at_the_stream_s_sp
           f"(at the start {start:.2f} m/s); error bits {int(state.errors)}")
     assert fed >= 10
     assert int(state.errors) == 0
-    assert fastest < 1.5 * start
+    assert fastest < 1.25 * start                   # measured 1.05 times; 1.76 with the faults above

@@ -131,7 +131,8 @@ def test_heavy_sphere_sinks_and_light_one_rises(force):
     C_m about 0.55 for a sphere at the centre of a closed box three diameters wide. The
     volume integral (10) gives it within 8 % (measured 2.4 % and 6.2 %); the exchange force
     also moves the water of the diffuse surface with the stone, C_m = 0.5 + O(dx / D)
-    (measured 0.77 at D/dx = 8, 0.72 at 16: README)."""
+    (measured 0.77 at D/dx = 8, 0.72 at 16: README); here 0.778 sinking and 0.690 rising,
+    held within 0.02."""
     x0 = np.array([0.06, 0.06, 0.06])
     out = {}
     for rho_s in (1500.0, 700.0):
@@ -145,7 +146,8 @@ def test_heavy_sphere_sinks_and_light_one_rises(force):
             assert v == pytest.approx(-G * (rho_s - RHO) / (rho_s + 0.5 * RHO) * t, rel=0.08)
         else:
             c_m = (G * (rho_s - RHO) * t / -v - rho_s) / RHO
-            assert 0.5 < c_m < 0.85
+            print(f"rho_s {rho_s:.0f}: C_m {c_m:.4f}")
+            assert c_m == pytest.approx({1500.0: 0.778, 700.0: 0.690}[rho_s], abs=0.02)
     assert out[1500.0] < 0 < out[700.0]
 
 

@@ -134,13 +134,19 @@ def test_hydrostatic_water_under_air():
     assert float(jnp.max(jnp.abs(out.f - f0))) <= 1e-9
 
 
+REVERSED_32 = {"plic": 0.060158, "thinc": 0.059541, "donor_acceptor": 0.068825}   # measured L1, float64
+
+
 @pytest.mark.parametrize("scheme", SCHEMES)
 def test_reversed_vortex_coarse(scheme):
-    """Time-reversed single vortex at N = 32 (the slow test runs 64 and 128)."""
+    """Time-reversed single vortex at N = 32 (the slow test runs 64 and 128): each scheme's L1
+    error as measured (``benchmarks/results/vof_accuracy_cpu2.txt``) within 1 %, its volume
+    kept to round-off and its fraction in [0, 1]; Basilisk's PLIC gives 0.0609."""
     (f0, f1), _ = reversed_vortex(32, scheme)
     l1 = float(np.abs(f1 - f0).mean())
-    print(f"reversed vortex N=32 {scheme}: L1 = {l1:.4f} (Basilisk PLIC 0.0609)")
-    assert l1 < 0.1 and f1.min() >= -1e-12 and f1.max() <= 1 + 1e-12
+    print(f"reversed vortex N=32 {scheme}: L1 = {l1:.6f} (Basilisk PLIC 0.0609)")
+    assert l1 == pytest.approx(REVERSED_32[scheme], rel=0.01)
+    assert f1.min() >= -1e-12 and f1.max() <= 1 + 1e-12
     assert abs(f1.sum() - f0.sum()) <= 1e-12 * f0.sum()
 
 

@@ -15,10 +15,11 @@ so its order on two beds is a coin toss, while the saltations and hops are large
 Those 24 beds were run with van Driest damping in the channel scenes. Without it (the scenes
 since: a bed of spheres is fully rough, README, The bed's friction) the water over the resolved
 bed runs faster near the bed, and on beds 0 and 1 the sphere loses and regains the bed as often
-as the compact stone (measured 141 against 137 flights), while only the compact stone hops
-high (25 hops of 0.2 D against 2) and travels farther (19.6 against 13.8 m). So the hops are
-asserted, and the raw count, the issue's measure, is reported as an expected failure where it
-does not hold."""
+as the compact stone (141 flights against 137, and 141 against 143 in a later build), while only the compact stone hops
+high (25 hops of 0.2 D against 2, and 3 later) and travels farther (19.6 against 13.8 m). So the
+hops and the travel are asserted, and the raw count, the issue's measure, is a test of its own
+marked as an expected failure (not strict: the two counts are about equal, and which is the
+larger changes from build to build)."""
 import jax.numpy as jnp
 import numpy as np
 import pytest
@@ -48,13 +49,28 @@ def _ensemble(shape, length=3.0, t_end=3.1):
     return int(salt), int(high), travel, float(np.mean(spread))
 
 
-@pytest.mark.slow
-def test_shaped_stone_saltates_and_hops_more_than_the_sphere():
+@pytest.fixture(scope="module")
+def ensembles():
     shaped, sphere = _ensemble("compact"), _ensemble("sphere")
     for name, (salt, high, travel, spread) in (("compact", shaped), ("sphere", sphere)):
         print(f"\n{name}: six stones on two beds, 3.1 s: {salt} saltations ({high} rising 0.2 D or more) over "
               f"{travel:.1f} m of travel, lateral spread {spread * 1e3:.1f} mm")
-    assert shaped[1] > sphere[1]
-    if not shaped[0] > sphere[0]:
-        pytest.xfail(f"the compact stone's {shaped[0]} flights do not exceed the sphere's {sphere[0]} over the "
-                     f"resolved bed without van Driest damping (its high hops do: {shaped[1]} against {sphere[1]})")
+    return shaped, sphere
+
+
+@pytest.mark.slow
+def test_shaped_stone_hops_high_more_and_travels_farther_than_the_sphere(ensembles):
+    """Measured 25 hops of 0.2 D against 2 and 3 in two builds, 19.6 m of travel against 13.8."""
+    shaped, sphere = ensembles
+    assert shaped[1] >= 4 * max(sphere[1], 1)
+    assert shaped[2] > 1.2 * sphere[2]
+
+
+@pytest.mark.slow
+@pytest.mark.xfail(strict=False, reason="over the resolved bed without van Driest damping the sphere loses and "
+                                        "regains the bed about as often as the compact stone (141 flights against "
+                                        "137 and 143 in two builds)")
+def test_shaped_stone_saltates_more_than_the_sphere(ensembles):
+    """The issue's raw count of saltations (module docstring)."""
+    shaped, sphere = ensembles
+    assert shaped[0] > sphere[0]

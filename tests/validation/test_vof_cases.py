@@ -10,6 +10,11 @@ BASILISK_PLIC = {32: 0.0609, 64: 0.0117, 128: 0.00140}
 
 @pytest.mark.slow
 def test_reversed_vortex_convergence():
+    """L1 error after the vortex's reversal at N = 32, 64, 128 (measured, float64): PLIC
+    0.0602, 0.00987, 0.00117 (order 2.6 then 3.1; Basilisk's 0.0609, 0.0117, 0.00140, order 2.4
+    then 3.1), THINC 0.0595, 0.0119, 0.00233 (order 2.3 twice), donor-acceptor 0.0688, 0.0428,
+    0.0108. PLIC within 10 % of Basilisk's at each N, its order from 64 to 128 at least 2.5,
+    THINC's at least 2 on both refinements, and donor-acceptor the least accurate at each N."""
     rows = {}
     for scheme in ("plic", "thinc", "donor_acceptor"):
         for n in (32, 64, 128):
@@ -21,7 +26,13 @@ def test_reversed_vortex_convergence():
     for n in (32, 64, 128):
         print(f"{n:<6} " + "  ".join(f"{rows[s, n]:15.5f}" for s in ("plic", "thinc", "donor_acceptor"))
               + f"  {BASILISK_PLIC[n]:15.5f}")
-    assert rows["plic", 128] <= 0.0030
+    order = {s: [np.log2(rows[s, a] / rows[s, b]) for a, b in ((32, 64), (64, 128))] for s in ("plic", "thinc")}
+    print("orders", {s: np.round(o, 2).tolist() for s, o in order.items()})
+    for n in (32, 64, 128):
+        assert rows["plic", n] <= 1.1 * BASILISK_PLIC[n]
+        assert rows["donor_acceptor", n] > max(rows["plic", n], rows["thinc", n])
+    assert order["plic"][1] >= 2.5
+    assert min(order["thinc"]) >= 2.0
 
 
 @pytest.mark.slow
