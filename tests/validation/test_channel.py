@@ -60,7 +60,8 @@ def ensembles():
 
 @pytest.mark.slow
 def test_shaped_stone_hops_high_more_and_travels_farther_than_the_sphere(ensembles):
-    """Measured 25 hops of 0.2 D against 2 and 3 in two builds, 19.6 m of travel against 13.8."""
+    """Measured in two builds: 25 hops of 0.2 D against 2 and 3, 19.6 and 20.1 m of travel
+    against 13.8 and 13.9."""
     shaped, sphere = ensembles
     assert shaped[1] >= 4 * max(sphere[1], 1)
     assert shaped[2] > 1.2 * sphere[2]
