@@ -330,7 +330,7 @@ def test_gondret_bounce_fit_reproduces_apex_and_contact_times():
 
 
 @pytest.mark.slow              # the default run keeps the Adam twin; the water twin runs this fit too
-@pytest.mark.parametrize("seed", [0])
+@pytest.mark.parametrize("seed", [0, 2, 3])
 def test_growing_horizon_fit_recovers_h_and_E_for_another_noise_draw(seed):
     """The dry twin from the same start with three other noise draws, where plain Adam can end in
     a local minimum: Levenberg-Marquardt over a horizon grown from half the record to all of it
@@ -344,6 +344,7 @@ def test_growing_horizon_fit_recovers_h_and_E_for_another_noise_draw(seed):
     obs = cal.Observations(t=np.asarray(t[1:]), stone=np.zeros(n),
                            x=np.asarray(x[1:, 0]) + 1e-5 * rng.standard_normal((n, 3)))
     r, path = cal.fit_growing_horizon(roll, b.state, b.params, obs, {"h": 0.4, "E": 2e6}, scale=1e-5)
+    print(f"\nseed {seed}: h {r.values['h']:.5f}, E {r.values['E']:.5g} Pa, cost {r.cost[-1]:.1f} (noise {1.5 * n:.0f})")
     assert len(path) == 3
     assert r.values["h"] == pytest.approx(0.2, rel=0.02)
     assert r.values["E"] == pytest.approx(1e7, rel=0.10)

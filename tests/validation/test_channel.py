@@ -15,11 +15,11 @@ so its order on two beds is a coin toss, while the saltations and hops are large
 Those 24 beds were run with van Driest damping in the channel scenes. Without it (the scenes
 since: a bed of spheres is fully rough, README, The bed's friction) the water over the resolved
 bed runs faster near the bed, and on beds 0 and 1 the sphere loses and regains the bed as often
-as the compact stone (141 flights against 137, and 141 against 143 in a later build), while only the compact stone hops
-high (25 hops of 0.2 D against 2, and 3 later) and travels farther (19.6 against 13.8 m). So the
-hops and the travel are asserted, and the raw count, the issue's measure, is a test of its own
-marked as an expected failure (not strict: the two counts are about equal, and which is the
-larger changes from build to build)."""
+as the compact stone (141 flights against its 137, and 143 against 141 in a later build), while
+only the compact stone hops high (25 hops of 0.2 D against 2, and 3 later) and travels farther
+(19.6 against 13.8 m). So the hops and the travel are asserted, and the raw count, the issue's
+measure, is a test of its own marked as an expected failure (not strict: the counts differ by
+3 % or less, which a build may tip either way)."""
 import jax.numpy as jnp
 import numpy as np
 import pytest
@@ -69,8 +69,8 @@ def test_shaped_stone_hops_high_more_and_travels_farther_than_the_sphere(ensembl
 
 @pytest.mark.slow
 @pytest.mark.xfail(strict=False, reason="over the resolved bed without van Driest damping the sphere loses and "
-                                        "regains the bed about as often as the compact stone (141 flights against "
-                                        "137 and 143 in two builds)")
+                                        "regains the bed about as often as the compact stone (the compact "
+                                        "stone's 137 and 141 flights against 141 and 143 in two builds)")
 def test_shaped_stone_saltates_more_than_the_sphere(ensembles):
     """The issue's raw count of saltations (module docstring)."""
     shaped, sphere = ensembles
