@@ -332,10 +332,10 @@ def test_gondret_bounce_fit_reproduces_apex_and_contact_times():
 @pytest.mark.slow              # the default run keeps the Adam twin; the water twin runs this fit too
 @pytest.mark.parametrize("seed", [0, 2, 3])
 def test_growing_horizon_fit_recovers_h_and_E_for_another_noise_draw(seed):
-    """The dry twin from the same start with three other noise draws, where plain Adam can end in
-    a local minimum: Levenberg-Marquardt over a horizon grown from half the record to all of it
-    finds h within 2 % and E within 10 % each time (measured within 0.2 % and 1 % for seeds 0, 2 and 3; the test runs seed 0), with the
-    residual at the noise level."""
+    """The dry twin from the same start with three noise draws, where plain Adam can end in a
+    local minimum: Levenberg-Marquardt over a horizon grown from half the record to all of it
+    finds h within 0.5 % and E within 2 % each time (measured within 0.05 % and 0.16 %), with
+    the residual at the noise level."""
     b = bouncing_stone("compact", h=0.2, E=1e7)
     n, every = 150, max(1, round(1e-3 / b.dt))
     roll = cal.trajectory_rollout(b.step, n, every, checkpoint=None)
@@ -346,6 +346,6 @@ def test_growing_horizon_fit_recovers_h_and_E_for_another_noise_draw(seed):
     r, path = cal.fit_growing_horizon(roll, b.state, b.params, obs, {"h": 0.4, "E": 2e6}, scale=1e-5)
     print(f"\nseed {seed}: h {r.values['h']:.5f}, E {r.values['E']:.5g} Pa, cost {r.cost[-1]:.1f} (noise {1.5 * n:.0f})")
     assert len(path) == 3
-    assert r.values["h"] == pytest.approx(0.2, rel=0.02)
-    assert r.values["E"] == pytest.approx(1e7, rel=0.10)
+    assert r.values["h"] == pytest.approx(0.2, rel=0.005)
+    assert r.values["E"] == pytest.approx(1e7, rel=0.02)
     assert r.cost[-1] < 1.5 * (0.5 * 3 * n)           # half the sum of squares of unit noise: 3n / 2
