@@ -23,7 +23,6 @@ has ``n_d + 1`` entries on a non-periodic axis (both boundary faces are stored) 
 from __future__ import annotations
 
 import jax.numpy as jnp
-import numpy as np
 
 PERIODIC = "periodic"
 NO_SLIP = "no_slip"
@@ -144,21 +143,6 @@ def apply_velocity_bc(u, kinds, inflow):
                 a = a.at[tuple(idx)].set(val)
         out.append(a)
     return tuple(out)
-
-
-def free_face_mask(shape, kinds, comp):
-    """Boolean numpy mask of the faces of ``comp`` whose velocity the projection may change
-    (interior faces and outflow faces; not walls or inflow)."""
-    fs = face_shape(shape, kinds, comp)
-    m = np.ones(fs, bool)
-    lo, hi = kinds[comp]
-    if lo != PERIODIC:
-        idx = [slice(None)] * 3
-        for side, kind in ((0, lo), (1, hi)):
-            if kind != OUTFLOW:
-                idx[comp] = 0 if side == 0 else fs[comp] - 1
-                m[tuple(idx)] = False
-    return m
 
 
 def face_shape(shape, kinds, comp):
