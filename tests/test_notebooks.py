@@ -50,9 +50,18 @@ assert abs(np.sum(prof["volume_density"]) * area * dz / stones - 1) < 1e-12
 assert s["stones"] == int(np.sum(rec["active"])) and np.isfinite(bal["residual"])
 """,
     "calibrate_dem": """
+t_tr, x_tr, _ = jax.jit(roll_dry)(dry.state, dry.params)             # the truth, without noise
+noise = obs_dry.x - np.asarray(x_tr[1:, 0])
 loss = np.asarray(fit_dry.loss)
-assert loss[-1] < loss[0]                                 # Adam went down the loss
+if QUICK:   # 30 ms of free flight: h and E leave it alone, the loss is the noise's and Adam stays put
+    np.testing.assert_allclose(loss, np.mean(np.sum(noise ** 2, axis=1)) / 0.04 ** 2, rtol=1e-9)
+    assert all(abs(fit_dry.values[k] / START[k] - 1) < 1e-12 for k in START), fit_dry.values
+else:
+    assert loss[-1] < loss[0]                                 # Adam went down the loss
+assert 0.5 < np.sqrt(np.mean(noise ** 2)) / NOISE < 1.5
 assert 0.0 < g["h"] < 1.0 and len(g["contacts_fit"]) >= 1
+assert abs(g["contacts_fit"][0] - g["contacts"][0]) < 2e-4            # the first contact's time [s]
+assert abs(g["apex_fit"] / g["apex"] - 1) < 0.2 and g["rms"] < 5e-4   # quick: +13.7 %, 0.28 mm
 """,
 }
 
