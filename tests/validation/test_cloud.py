@@ -10,11 +10,12 @@ model runs below the law by the layer under its first face and above it by the c
 tests/test_rough_bed.py); the stones move at more than 1.4 m/s over their first second
 (measured 1.88-1.89; from the start's 1/7-power profile over the resolved bed they moved at 0.7);
 no error bit but the air's CFL bit (Known limits); every profile of the statistics module is
-finite; and over the second second the forces on the stones balance their weight within 10 %
-(``stats.force_balance``, the stones' mean acceleration over their weight: the record's
-contact force is exact bookkeeping of the DEM's momentum, tests/test_stats.py, so this
-asserts a statistically steady state in which the water's force and the contacts carry the
-stones' weight; measured 1.1-2.3 %, builds apart in round-off)."""
+finite, the volume density's integral over the section is the stones' volume, and over the
+second second the forces on the stones balance their weight within 10 % (``stats.force_balance``,
+the stones' mean acceleration over their weight: the record's contact force is exact
+bookkeeping of the DEM's momentum, tests/test_stats.py, so this asserts a statistically steady
+state in which the water's force and the contacts carry the stones' weight; measured 1.1-2.3 %,
+builds apart in round-off)."""
 import numpy as np
 import jax.numpy as jnp
 import pytest
@@ -61,6 +62,9 @@ def test_cloud_in_the_developed_flow_profiles_are_finite_and_forces_balance_the_
     assert water.sum() >= 0.5 * r.depth / 0.02
     for k in ("volume_density", "tau_total", "tau_contact", "sigma_contact", "tau_collision", "tau_kinetic"):
         assert np.all(np.isfinite(prof[k])), k
+    dz = float(rec["z"][1] - rec["z"][0])                    # Figure 16's profile holds every stone:
+    area = (rec["section"][1] - rec["section"][0]) * rec["width"]   # its integral over the depth
+    assert np.sum(prof["volume_density"]) * area * dz == pytest.approx(rec["volume"][act].sum(), rel=1e-12)
     ex = prof["existence"]
     np.testing.assert_allclose(np.nansum(ex, axis=1)[np.isfinite(ex).all(axis=1)], 1.0)
     assert bal["residual"] < 0.10
