@@ -293,3 +293,21 @@ def test_row_compaction_keeps_the_first_accepted_candidates_in_order():
     assert bool(over) == bool((np.asarray(ok).sum(axis=1) > k).any())
     counts = neighbors._running_count(ok, block)
     np.testing.assert_array_equal(np.asarray(counts), np.cumsum(np.asarray(ok), axis=1))
+
+
+def test_a_stone_overlapping_the_bed_at_the_start_is_refused():
+    """init_state names the bed sphere of the largest overlap and its depth, from the bed list."""
+    bed = rough_bed(0.3, 0.3, radius=0.01, seed=1)
+    clumps = shapes.pad_shapes([shapes.library(0.04)["sphere"]])
+    cfg = dem.DEMConfig(n_stones=1, capacity=clumps.capacity, lo=(0, 0, -0.05), hi=(0.3, 0.3, 0.2), cell=0.05,
+                        skin=0.004, bed_neighbors=16, n_sub=1)
+    p = dem.DEMParams(contact=ct.contact_params(E=1e7), clumps=clumps, gravity=jnp.zeros(3),
+                      bed=neighbors.bed_table(cfg.grid, *bed.as_jax()))
+    k = int(np.argmin(np.linalg.norm(bed.centres[:, :2] - 0.15, axis=1)))        # the bed sphere under the middle
+    x = bed.centres[k] + np.array([0.0, 0.0, bed.radii[k] + 0.02 - 0.002])       # 2 mm into it
+    ov = bed.radii + 0.02 - np.linalg.norm(bed.centres - x, axis=1)
+    j = int(np.argmax(ov))
+    assert ov[j] >= 0.002
+    with pytest.raises(ValueError, match=rf"stone 0 overlaps bed sphere {j} at the start by {ov[j]:.4g} m"):
+        dem.init_state(cfg, p, rigid.init_body(x[None]))
+    dem.init_state(cfg, p, rigid.init_body((x + [0, 0, ov[j] + 1e-6])[None]))    # raised clear: accepted

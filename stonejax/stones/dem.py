@@ -458,21 +458,15 @@ def _check_overlaps(config, params, body, nbr, tolerance) -> float:
     x, r, stone, valid = (np.asarray(a) for a in (sp.x, sp.r, sp.stone, sp.valid))
     s = config.capacity
     if config.pairs:
-        idx = np.asarray(nbr.idx)
-        i, k = np.nonzero(idx < x.shape[0])
-        j = idx[i, k]
-        ov = r[i] + r[j] - np.linalg.norm(_folded(x[j] - x[i], config.grid.period), axis=1)
+        i, j, ov = _listed_overlaps(np.asarray(nbr.idx), x, r, x, r, config.grid.period)
         largest = max(largest, ov.max(initial=-np.inf))
         if ov.size and ov.max() > tolerance:
             a = int(np.argmax(ov))
             raise ValueError(f"stones {stone[i[a]]} and {stone[j[a]]} overlap at the start by {ov[a]:.4g} m "
                              f"(spheres {i[a] % s} and {j[a] % s}); move them apart")
     if params.bed is not None and config.bed_neighbors:
-        bidx = np.asarray(nbr.bed_idx)
-        i, k = np.nonzero(bidx < params.bed.radii.shape[0])
-        j = bidx[i, k]
         bc, br = np.asarray(params.bed.centres), np.asarray(params.bed.radii)
-        ov = r[i] + br[j] - np.linalg.norm(_folded(bc[j] - x[i], config.grid.period), axis=1)
+        i, j, ov = _listed_overlaps(np.asarray(nbr.bed_idx), x, r, bc, br, config.grid.period)
         largest = max(largest, ov.max(initial=-np.inf))
         if ov.size and ov.max() > tolerance:
             a = int(np.argmax(ov))
@@ -486,6 +480,14 @@ def _check_overlaps(config, params, body, nbr, tolerance) -> float:
             raise ValueError(f"stone {stone[a]} overlaps wall {w_id} (normal {w.normal}, offset {w.offset}) at the "
                              f"start by {ov[a]:.4g} m; move it inside the domain")
     return float(largest)
+
+
+def _listed_overlaps(idx, x, r, xo, ro, period):
+    """The overlaps [m] of the spheres (x, r) with the listed others (xo, ro): the rows i and
+    entries j of the list ``idx`` below its padding value ``len(ro)``, and r_i + r_j - |x_j - x_i|."""
+    i, k = np.nonzero(idx < ro.shape[0])
+    j = idx[i, k]
+    return i, j, r[i] + ro[j] - np.linalg.norm(_folded(xo[j] - x[i], period), axis=1)
 
 
 def _folded(d, period):
