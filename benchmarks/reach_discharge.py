@@ -43,10 +43,9 @@ REACH = dict(length=2.0, width=0.3, dx=0.02, cfl=0.25, bed_law="log", dtype=jnp.
 Q = 0.5          # the paper's 0.5 m3/s over the scene's 1 m channel width [m2/s]
 
 
-def run(depth, mass_per_area, seconds):
+def run(reach, seconds):
     t0 = time.perf_counter()
-    kw = dict(REACH, mass_per_area=mass_per_area, **({"depth": depth} if depth else {}))
-    r = spin_up(cloud_reach(**kw), 4.0)
+    r = spin_up(reach, 4.0)
     q0 = float(channel_discharge(r.config, r.params, r.state))
     step, state = make_step(r.config), r.state
     n = round(1.0 / r.dt / 10)
@@ -81,10 +80,11 @@ def main():
         raise SystemExit(f"--seconds = {args.seconds}: must be at least 2 (the developed q is the last two's mean)")
     if any(d < 0 for d in args.depths):
         raise SystemExit(f"--depths = {args.depths}: each must be 0 (the law's depth) or a depth > 0 [m]")
-    mass_per_area = cloud_reach(**REACH).info["mass_per_area"]
+    law = cloud_reach(**REACH)                     # at the log law's depth: its stones for every depth
+    mass_per_area = law.info["mass_per_area"]
     rows = []
     for d in args.depths:
-        rows.append(run(d, mass_per_area, args.seconds))
+        rows.append(run(law if d == 0 else cloud_reach(**REACH, depth=d, mass_per_area=mass_per_area), args.seconds))
         print(json.dumps(rows[-1]), flush=True)
     print(json.dumps({"benchmark": "reach_discharge", "device": device(), "reach": {k: str(v) for k, v in REACH.items()},
                       "mass_per_area_kg_m2": mass_per_area, "seconds": args.seconds, "q_target_m2s": Q,
