@@ -22,6 +22,7 @@ has ``n_d + 1`` entries on a non-periodic axis (both boundary faces are stored) 
 """
 from __future__ import annotations
 
+import jax
 import jax.numpy as jnp
 
 PERIODIC = "periodic"
@@ -65,15 +66,40 @@ def wrap_periodic(a, axis, width):
 
 def pad_axes(a, kinds, width, ghosts):
     """Pad every axis of ``a`` by ``width`` layers: wrapped on a periodic axis, elsewhere the
-    layers ``ghosts(a, axis, side, kind)`` lists, nearest the boundary first."""
+    layers ``ghosts(a, axis, side, kind)`` lists, nearest the boundary first.
+
+    The axes are padded in turn, each axis's ghosts computed from the array already padded
+    along the axes before it (so edges and corners follow from the faces). The result is one
+    padded array whose ghost slabs are written in place: padded by concatenation instead,
+    XLA rewrote every slice of it that a stencil reads into a concatenation of its own, a copy
+    of the whole array per slice (40 % of the cloud reach's predictor;
+    benchmarks/results/benchmark_record.md)."""
+    shape = a.shape
+    if any(kinds[ax][0] == PERIODIC and shape[ax] < width for ax in range(3)):
+        for axis in range(3):   # thinner than the ghost band: index modulo n
+            a = wrap_periodic(a, axis, width) if kinds[axis][0] == PERIODIC else _pad_concat(a, axis, kinds, ghosts)
+        return a
+    out = jax.lax.pad(a, jnp.zeros((), a.dtype), [(width, width, 0)] * a.ndim)
     for axis in range(3):
+        n = shape[axis]
+        # axes before ``axis`` already padded (whole), those after still interior only
+        box = lambda span: tuple(slice(None) if ax < axis else span if ax == axis else slice(width, width + shape[ax])
+                                 for ax in range(3))
+        view = out[box(slice(width, width + n))]
         lo, hi = kinds[axis]
         if lo == PERIODIC:
-            a = wrap_periodic(a, axis, width)
-            continue
-        below, above = (ghosts(a, axis, side, kind) for side, kind in ((0, lo), (1, hi)))
-        a = jnp.concatenate(below[::-1] + [a] + above, axis=axis)
-    return a
+            below = [layer(view, axis, k, 1) for k in range(width)]
+            above = [layer(view, axis, k, 0) for k in range(width)]
+        else:
+            below, above = (ghosts(view, axis, side, kind) for side, kind in ((0, lo), (1, hi)))
+        out = out.at[box(slice(0, width))].set(jnp.concatenate(below[::-1], axis=axis))
+        out = out.at[box(slice(width + n, 2 * width + n))].set(jnp.concatenate(above, axis=axis))
+    return out
+
+
+def _pad_concat(a, axis, kinds, ghosts):
+    below, above = (ghosts(a, axis, side, kind) for side, kind in ((0, kinds[axis][0]), (1, kinds[axis][1])))
+    return jnp.concatenate(below[::-1] + [a] + above, axis=axis)
 
 
 def pad_velocity_component(u, comp, kinds, wall_velocity, width):
