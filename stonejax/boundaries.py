@@ -72,8 +72,8 @@ def pad_axes(a, kinds, width, ghosts):
     along the axes before it (so edges and corners follow from the faces). The result is one
     padded array whose ghost slabs are written in place: padded by concatenation instead,
     XLA rewrote every slice of it that a stencil reads into a concatenation of its own, a copy
-    of the whole array per slice (40 % of the cloud reach's predictor;
-    benchmarks/results/benchmark_record.md)."""
+    of the whole array per slice (the fed channel's step needed 7.8 against 4.8 GiB;
+    benchmarks/results/benchmark_record.md, Ghost layers)."""
     shape = a.shape
     if any(kinds[ax][0] == PERIODIC and shape[ax] < width for ax in range(3)):
         for axis in range(3):   # thinner than the ghost band: index modulo n

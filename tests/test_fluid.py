@@ -160,3 +160,63 @@ def test_viscous_number_is_the_faces_and_sees_no_water_viscosity_in_the_air():
         _, nu_max = momentum.explicit_acceleration(cfg, p, s.u, rho, mu, mixture.face_density(cfg, rho))
         print(f"water to cell {depth}: nu_face {float(nu_max):.4e} m^2/s, by hand {expect:.4e}")
         assert float(nu_max) == pytest.approx(expect, rel=1e-12)
+
+
+def _pad_by_concatenation(a, kinds, width, ghosts):
+    """The ghost layers by definition: each axis in turn concatenated onto the array already
+    padded along the axes before it (so edges and corners follow from the faces)."""
+    from stonejax.boundaries import PERIODIC
+    for axis in range(3):
+        lo, hi = kinds[axis]
+        if lo == PERIODIC:
+            n = a.shape[axis]
+            a = jnp.take(a, jnp.arange(-width, n + width) % n, axis=axis)
+            continue
+        below, above = (ghosts(a, axis, side, kind) for side, kind in ((0, lo), (1, hi)))
+        a = jnp.concatenate(below[::-1] + [a] + above, axis=axis)
+    return a
+
+
+@pytest.mark.parametrize("kinds", [
+    (("periodic", "periodic"), ("no_slip", "free_slip"), ("inflow", "outflow")),
+    (("inflow", "outflow"), ("periodic", "periodic"), ("no_slip", "no_slip")),
+    (("no_slip", "inflow"), ("outflow", "free_slip"), ("periodic", "periodic")),
+    (("outflow", "no_slip"), ("inflow", "no_slip"), ("free_slip", "outflow")),
+])
+@pytest.mark.parametrize("width", [1, 2])
+def test_ghost_layers_equal_their_definition_to_the_bit(kinds, width, monkeypatch):
+    """``boundaries.pad_axes`` writes the ghost slabs of one padded array in place; it equals
+    the axis-by-axis concatenation bitwise for every kind on either side of every axis, edges
+    and corners included, for the velocity's components, the cell fields (with the pressure's
+    signs) and the VOF fraction, also on a periodic axis thinner than the ghost band; jitted,
+    each against the jitted concatenation (XLA's fused arithmetic rounds the wall's quadratic
+    ghosts otherwise than op by op, 1 ulp)."""
+    from stonejax import boundaries as bc
+    from stonejax.fluid import vof
+    rng = np.random.default_rng(7)
+    wall = jnp.asarray(rng.normal(size=(3, 2, 3)))
+    inflow_f = {name: jnp.asarray(rng.uniform(size=(4, 3))) for name in ("x-", "x+")}
+    # the fraction enters at x faces only (its inflow layer has the unpadded face's shape)
+    with_fraction = all("inflow" not in kinds[a] for a in (1, 2))
+
+    def all_pads(shape):
+        u = tuple(jnp.asarray(rng.normal(size=bc.face_shape(shape, kinds, c))) for c in range(3))
+        cells = jnp.asarray(rng.normal(size=shape))
+        return lambda: ([bc.pad_velocity_component(u[c], c, kinds, wall, width) for c in range(3)]
+                        + [bc.pad_cells(cells, kinds, width), bc.pad_cells(cells, kinds, width, bc.pressure_sign(kinds))]
+                        + ([vof._pad_fraction(cells, kinds, inflow_f, width)] if with_fraction and shape == (5, 4, 3)
+                           else []))
+
+    for shape in [(5, 4, 3)] + [tuple(1 if kinds[a][0] == "periodic" else n for a, n in enumerate((5, 4, 3)))]:
+        pads = all_pads(shape)
+        got = pads()
+        jitted = jax.jit(pads)()
+        monkeypatch.setattr(bc, "pad_axes", _pad_by_concatenation)
+        monkeypatch.setattr(vof, "pad_axes", _pad_by_concatenation)
+        want, want_jitted = pads(), jax.jit(pads)()
+        monkeypatch.undo()
+        assert len(got) == len(want) >= 5
+        for g, j, w, wj in zip(got, jitted, want, want_jitted):
+            assert g.shape == w.shape
+            np.testing.assert_array_equal(g, w)
+            np.testing.assert_array_equal(j, wj)
