@@ -52,16 +52,13 @@ def layer(a, axis, k, side):
     return a[tuple(idx)]
 
 
-def wrap_periodic(a, axis, width):
-    """Periodic ghost layers: ``width`` cells from the far side on each side."""
+def _periodic_ghosts(a, axis, width):
+    """Periodic ghost blocks (below, above): the ``width`` entries from the far side of each
+    end, indexed modulo n where the axis is thinner than the band."""
     n = a.shape[axis]
-    if n < width:  # thinner than the ghost band: index modulo n
-        return jnp.take(a, jnp.arange(-width, n + width) % n, axis=axis)
-    idx = [slice(None)] * a.ndim
-    idx[axis] = slice(n - width, n)
-    lo = a[tuple(idx)]
-    idx[axis] = slice(0, width)
-    return jnp.concatenate([lo, a, a[tuple(idx)]], axis=axis)
+    if n < width:
+        return tuple(jnp.take(a, jnp.arange(lo, lo + width) % n, axis=axis) for lo in (-width, n))
+    return jax.lax.slice_in_dim(a, n - width, n, axis=axis), jax.lax.slice_in_dim(a, 0, width, axis=axis)
 
 
 def pad_axes(a, kinds, width, ghosts):
@@ -75,10 +72,6 @@ def pad_axes(a, kinds, width, ghosts):
     of the whole array per slice (the fed channel's step needed 7.8 against 4.8 GiB;
     benchmarks/results/benchmark_record.md, Ghost layers)."""
     shape = a.shape
-    if any(kinds[ax][0] == PERIODIC and shape[ax] < width for ax in range(3)):
-        for axis in range(3):   # thinner than the ghost band: index modulo n
-            a = wrap_periodic(a, axis, width) if kinds[axis][0] == PERIODIC else _pad_concat(a, axis, kinds, ghosts)
-        return a
     out = jax.lax.pad(a, jnp.zeros((), a.dtype), [(width, width, 0)] * a.ndim)
     for axis in range(3):
         n = shape[axis]
@@ -88,18 +81,13 @@ def pad_axes(a, kinds, width, ghosts):
         view = out[box(slice(width, width + n))]
         lo, hi = kinds[axis]
         if lo == PERIODIC:
-            below = [layer(view, axis, k, 1) for k in range(width)]
-            above = [layer(view, axis, k, 0) for k in range(width)]
+            below, above = _periodic_ghosts(view, axis, width)
         else:
-            below, above = (ghosts(view, axis, side, kind) for side, kind in ((0, lo), (1, hi)))
-        out = out.at[box(slice(0, width))].set(jnp.concatenate(below[::-1], axis=axis))
-        out = out.at[box(slice(width + n, 2 * width + n))].set(jnp.concatenate(above, axis=axis))
+            below, above = (jnp.concatenate(g, axis=axis) for g in
+                            (ghosts(view, axis, 0, lo)[::-1], ghosts(view, axis, 1, hi)))
+        out = out.at[box(slice(0, width))].set(below)
+        out = out.at[box(slice(width + n, 2 * width + n))].set(above)
     return out
-
-
-def _pad_concat(a, axis, kinds, ghosts):
-    below, above = (ghosts(a, axis, side, kind) for side, kind in ((0, kinds[axis][0]), (1, kinds[axis][1])))
-    return jnp.concatenate(below[::-1] + [a] + above, axis=axis)
 
 
 def pad_velocity_component(u, comp, kinds, wall_velocity, width):
